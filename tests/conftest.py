@@ -1,0 +1,6 @@
+"""Test-wide setup: headless rendering, chosen before anything imports mujoco."""
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])

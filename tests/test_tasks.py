@@ -1,0 +1,193 @@
+"""Tasks and scripted operators on the real lab: operators succeed, detectors are right on hand-made
+states, and USB success depends on contact (clearance and the in-hand slip)."""
+
+import mujoco
+import numpy as np
+import pytest
+
+from sim_bridge import TASKS, Lab, LabConfig
+from sim_bridge.operators import UsbPlugOperator, make_operator, run_episode
+from sim_bridge.tasks import usb_plug as usb
+from sim_bridge.tasks.base import free_joint_qpos
+
+
+@pytest.fixture(scope="module")
+def lab():
+    with Lab(LabConfig(render=False)) as lab:
+        yield lab
+
+
+def settle(lab, seconds=1.0):
+    """Let physics run with the arm held where it is (the goal is the current goal)."""
+    for _ in range(int(seconds * lab.config.control_hz)):
+        lab.step(lab.goal)
+
+
+def place(lab, body, position, quat=(1.0, 0.0, 0.0, 0.0)):
+    lab.data.qpos[free_joint_qpos(lab.model, body)] = [*position, *quat]
+    lab.data.qvel[:] = 0.0
+    mujoco.mj_forward(lab.model, lab.data)
+
+
+def park_arm_high(lab):
+    """Move the hand out of the way, gripper open."""
+    for _ in range(25):
+        lab.step([0.35, 0.0, 0.35, 0.08])
+
+
+@pytest.mark.parametrize("task", list(TASKS))
+@pytest.mark.parametrize("seed", [100, 101])
+def test_scripted_operator_succeeds(lab, task, seed):
+    result = run_episode(lab, task, seed)
+    assert result["success"], result
+    assert result["steps"] <= 300
+
+
+def test_unknown_operator_task():
+    with pytest.raises(ValueError, match="valid tasks"):
+        make_operator("juggling", 0)
+
+
+# --- usb_plug --------------------------------------------------------------------------------
+
+def plug_at_tip(lab, tip):
+    """Put the plug upright with its tip at ``tip``."""
+    place(lab, "plug", np.asarray(tip) + [0.0, 0.0, usb.TIP_BELOW_CENTRE])
+
+
+def test_plug_inserted_is_success(lab):
+    lab.reset("usb_plug", seed=0)
+    park_arm_high(lab)
+    plug_at_tip(lab, usb.TARGET_PORT - [0.0, 0.0, usb.PORT_DEPTH - 0.0005])
+    settle(lab, 0.3)
+    outcome = lab.task.judge(lab.data)
+    assert outcome.success and outcome.reason == "plugged in"
+
+
+def test_plug_resting_on_the_hub_face_is_not_success(lab):
+    lab.reset("usb_plug", seed=0)
+    park_arm_high(lab)
+    # lying across the target port on the hub's face (held and jammed on it: see the blind test)
+    place(lab, "plug", usb.TARGET_PORT + [0.0, 0.0, usb.HOUSING[1] + 0.001], quat=(0.7071, 0.7071, 0.0, 0.0))
+    settle(lab, 0.5)
+    outcome = lab.task.judge(lab.data)
+    assert not outcome.success
+    assert outcome.unrecoverable and "on the hub" in outcome.reason  # and nobody is holding it
+
+
+def test_plug_in_its_holder_is_neither(lab):
+    lab.reset("usb_plug", seed=0)
+    settle(lab, 0.5)
+    outcome = lab.task.judge(lab.data)
+    assert not outcome.success and not outcome.unrecoverable
+
+
+def test_dropped_plug_is_unrecoverable(lab):
+    lab.reset("usb_plug", seed=0)
+    park_arm_high(lab)
+    place(lab, "plug", [0.5, 0.05, 0.004], quat=(0.7071, 0.7071, 0.0, 0.0))  # lying on the table
+    settle(lab, 0.3)
+    outcome = lab.task.judge(lab.data)
+    assert outcome.unrecoverable and "dropped plug" in outcome.reason
+
+
+def test_plug_slips_in_the_fingers_by_a_seeded_amount(lab):
+    offsets = []
+    for seed in range(4):
+        run_in = []
+        lab.reset("usb_plug", seed)
+        operator = make_operator("usb_plug", seed)
+        while operator.phase != "transfer":
+            lab.step(operator.act(lab.privileged_state()))
+            run_in.append(operator.phase)
+        assert lab.task.slipped
+        state = lab.privileged_state()
+        offsets.append(state["objects"]["plug_tip"] - state["ee_pos"])
+    offsets = np.array(offsets)
+    assert np.ptp(offsets[:, 0]) > 0.001  # in-hand position varies by millimetres across episodes
+
+
+class BlindUsbOperator(UsbPlugOperator):
+    """Carries the plug as if it still sat where it was grasped: no feedback after the slip."""
+
+    def plan(self, state):
+        objs = dict(state["objects"])
+        if self.phase in ("lift", "transfer", "align", "insert"):
+            if not hasattr(self, "grasp_offset"):
+                self.grasp_offset = objs["plug_tip"] - state["ee_pos"]
+            objs["plug_tip"] = state["ee_pos"] + self.grasp_offset
+        return super().plan({**state, "objects": objs})
+
+
+def force_slip(lab, dx):
+    lab.task.slip = np.array([dx, 0.0, -0.001])
+
+
+@pytest.mark.parametrize("dx", [0.0025, -0.0025])
+def test_insertion_needs_feedback_about_the_slip(lab, dx):
+    seed = 7
+    lab.reset("usb_plug", seed)
+    force_slip(lab, dx)
+    operator = BlindUsbOperator(seed)
+    info = {"done": False}
+    while not info["done"]:
+        _, info = lab.step(operator.act(lab.privileged_state()))
+    assert not info["success"], "a 2.5 mm in-hand offset must not be insertable blind"
+
+    lab.reset("usb_plug", seed)
+    force_slip(lab, dx)
+    operator = UsbPlugOperator(seed)
+    info = {"done": False}
+    while not info["done"]:
+        _, info = lab.step(operator.act(lab.privileged_state()))
+    assert info["success"], info
+
+
+# --- stacking --------------------------------------------------------------------------------
+
+def stack_state(lab, task, offset_xy):
+    lab.reset(task, seed=0)
+    park_arm_high(lab)
+    bottom = lab.data.xpos[lab.task.bottom].copy()
+    top_z = bottom[2] + lab.task.bottom_half[2] + lab.task.top_half[2] + 0.0005
+    place(lab, "top", [bottom[0] + offset_xy[0], bottom[1] + offset_xy[1], top_z])
+    settle(lab, 1.0)
+    return lab.task.judge(lab.data)
+
+
+@pytest.mark.parametrize("task", ["rect_stack", "cube_stack"])
+def test_stacked_and_released_is_success(lab, task):
+    assert stack_state(lab, task, (0.0, 0.0)).success
+
+
+def test_rect_released_off_centre_but_supported_is_success(lab):
+    assert stack_state(lab, "rect_stack", (0.03, 0.0)).success  # 3 cm along the 9 cm block
+
+
+def test_rect_released_off_the_edge_falls_and_is_not_success(lab):
+    outcome = stack_state(lab, "rect_stack", (0.0, 0.012))  # centre of mass beyond the 1.5 cm face
+    assert not outcome.success
+
+
+def test_cube_released_off_centre_beyond_support_is_not_success(lab):
+    assert not stack_state(lab, "cube_stack", (0.022, 0.0)).success
+
+
+def test_toppled_lower_block_is_unrecoverable(lab):
+    lab.reset("rect_stack", seed=0)
+    bottom = lab.data.xpos[lab.task.bottom].copy()
+    place(lab, "bottom", [bottom[0], bottom[1], 0.0075], quat=(0.7071, 0.7071, 0.0, 0.0))  # on its side
+    outcome = lab.task.judge(lab.data)
+    assert outcome.unrecoverable and outcome.reason == "lower block toppled"
+
+
+def test_block_still_held_is_not_success(lab):
+    lab.reset("cube_stack", seed=3)
+    operator = make_operator("cube_stack", 3)
+    info = {"done": False}
+    while not info["done"]:
+        before = operator.phase
+        _, info = lab.step(operator.act(lab.privileged_state()))
+        if info["success"]:
+            assert before in ("release", "retreat"), "success declared while the cube was held"
+    assert info["success"]

@@ -1,0 +1,1 @@
+"""vital: data, learning and evaluation for VITaL Lab. No ROS imports here."""

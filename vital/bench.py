@@ -1,0 +1,73 @@
+"""Benchmarks of the simulated lab. They print figures; nothing here asserts on time."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from tqdm import tqdm
+
+from sim_bridge import Lab, LabConfig
+from sim_bridge.cameras import CAMERA_NAMES
+from sim_bridge.operators import run_episode
+
+
+def bench_sim(task: str, height: int = 240, width: int = 320, seed: int = 0, repeats: int = 2) -> dict:
+    """Real-time factors of one scripted episode replayed with and without the six cameras.
+
+    physics_rtf: simulated seconds per wall-clock second of physics + impedance control alone.
+    sensors_rtf: the same with all six cameras rendered at every 10 Hz step.
+    Each figure is the best of ``repeats`` replays of the same goals.
+    """
+    lab = Lab(LabConfig(height=height, width=width, render=False))
+    goals: list[np.ndarray] = []
+    run_episode(lab, task, seed, on_step=lambda obs, goal, info: goals.append(goal))
+    sim_seconds = len(goals) / lab.config.control_hz
+
+    def replay(render: bool) -> float:
+        lab.config.render = render
+        best = np.inf
+        for _ in range(repeats):
+            lab.reset(task, seed)
+            start = time.perf_counter()
+            for goal in goals:
+                lab.step(goal)
+            best = min(best, time.perf_counter() - start)
+        return best
+
+    physics, sensors = replay(render=False), replay(render=True)
+    frames = 60  # camera frames alone, on the final state
+    start = time.perf_counter()
+    for i in range(frames):
+        lab.cameras.render(lab.data, CAMERA_NAMES[i % len(CAMERA_NAMES)])
+    ms_per_frame = 1000 * (time.perf_counter() - start) / frames
+    lab.close()
+    return {
+        "task": task, "height": height, "width": width, "steps": len(goals), "cameras": len(CAMERA_NAMES),
+        "sim_seconds": sim_seconds,
+        "physics_rtf": sim_seconds / physics,
+        "sensors_rtf": sim_seconds / sensors,
+        "ms_per_step_physics": 1000 * physics / len(goals),
+        "ms_per_step_sensors": 1000 * sensors / len(goals),
+        "ms_per_camera_frame": ms_per_frame,
+    }
+
+
+def bench_operators(tasks: list[str], episodes: int, first_seed: int = 0) -> dict:
+    """Scripted success rate and episode length per task over seeds first_seed .. first_seed + episodes."""
+    results = {}
+    with Lab(LabConfig(render=False)) as lab:
+        for task in tasks:
+            runs = [run_episode(lab, task, seed)
+                    for seed in tqdm(range(first_seed, first_seed + episodes), desc=task, leave=False)]
+            lengths = np.array([r["steps"] for r in runs])
+            failures = [{"seed": r["seed"], "reason": r["reason"]} for r in runs if not r["success"]]
+            results[task] = {
+                "episodes": episodes,
+                "success_rate": float(np.mean([r["success"] for r in runs])),
+                "mean_length": float(lengths.mean()),
+                "min_length": int(lengths.min()),
+                "max_length": int(lengths.max()),
+                "failures": failures,
+            }
+    return results
