@@ -107,6 +107,7 @@ class Lab:
         for _ in range(1500):
             self._tick()
         d.time = 0.0
+        mujoco.mj_forward(m, d)
         self.steps = 0
         self.goal = np.array([*start, GRIPPER_MAX])
         return self.observe()
@@ -129,6 +130,7 @@ class Lab:
             self._tick()
             rate_limited += self.controller.rate_limited
             saturated += self.controller.torque_saturated
+        mujoco.mj_forward(self.model, self.data)  # positions, contacts and cameras of the new state
         self.task.after_step(self.data)
         self.steps += 1
         outcome = self.task.judge(self.data)
@@ -173,6 +175,24 @@ class Lab:
             "tactile": None,  # the GelSight map (240 x 320 x 3 float32) once the sensor is fitted
             "time": float(d.time),
         }
+
+    def physics_state(self) -> np.ndarray:
+        """The full physics state (time, qpos, qvel, actuator state, ...) as one float64 vector,
+        for another process (a camera or tactile node) to mirror this lab with ``load_state``."""
+        spec = mujoco.mjtState.mjSTATE_PHYSICS
+        state = np.empty(mujoco.mj_stateSize(self.model, spec))
+        mujoco.mj_getState(self.model, self.data, state, spec)
+        return state
+
+    def load_state(self, state: np.ndarray) -> None:
+        """Set the physics state from ``physics_state()`` of a lab on the same task."""
+        spec = mujoco.mjtState.mjSTATE_PHYSICS
+        state = np.asarray(state, dtype=float)
+        size = mujoco.mj_stateSize(self.model, spec)
+        if state.shape != (size,):
+            raise ValueError(f"physics state for task {self.task_name!r} must have {size} values, got shape {state.shape}")
+        mujoco.mj_setState(self.model, self.data, state, spec)
+        mujoco.mj_forward(self.model, self.data)
 
     def privileged_state(self) -> dict:
         """Ground truth for scripted operators: EE, gripper and the task's object poses."""

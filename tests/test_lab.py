@@ -135,3 +135,15 @@ def test_camera_intrinsics_match_the_renderer(lab):
             assert model.geom_bodyid[geom_id] == model.body("hub").id, camera
     finally:
         renderer.close()
+
+
+def test_physics_state_mirrors_a_lab_in_another_instance(lab):
+    rollout(lab, "usb_plug", seed=2, steps=40)
+    state = lab.physics_state()
+    with Lab(LabConfig(height=48, width=64)) as mirror:
+        mirror.reset("usb_plug", seed=99)
+        mirror.load_state(state)
+        for name in CAMERA_NAMES:
+            assert np.array_equal(mirror.observe()["images"][name], lab.observe()["images"][name])
+        with pytest.raises(ValueError, match="must have"):
+            mirror.load_state(state[:-1])
