@@ -6,6 +6,9 @@ that importing this module never touches GL.
 
 from __future__ import annotations
 
+import atexit
+import weakref
+
 import mujoco
 import numpy as np
 
@@ -29,6 +32,34 @@ def optical_pose(data: mujoco.MjData, camera: str) -> tuple[np.ndarray, np.ndarr
     return cam.xpos.copy(), cam.xmat.reshape(3, 3) @ MUJOCO_TO_OPTICAL
 
 
+_RENDERERS: weakref.WeakSet = weakref.WeakSet()
+
+
+def make_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer:
+    """An offscreen renderer, grown into the model's offscreen buffer size if needed, and closed at
+    exit before the GL platform is torn down (which otherwise prints EGL errors)."""
+    vis = model.vis.global_
+    vis.offwidth, vis.offheight = max(vis.offwidth, width), max(vis.offheight, height)
+    try:
+        renderer = mujoco.Renderer(model, height, width)
+    except mujoco.FatalError as error:
+        raise RuntimeError(
+            f"cannot create an offscreen OpenGL context ({error}); set MUJOCO_GL=egl "
+            "(or osmesa) before mujoco is first imported, and install libegl1 libgl1-mesa-dri"
+        ) from error
+    if not _RENDERERS:
+        # registered after mujoco's own EGL clean-up (which it registers on first use), so it runs first
+        atexit.register(_close_renderers)
+    _RENDERERS.add(renderer)
+    return renderer
+
+
+def _close_renderers() -> None:
+    for renderer in list(_RENDERERS):
+        renderer.close()
+    _RENDERERS.clear()
+
+
 class CameraRig:
     """Renders the named cameras of a model at one resolution."""
 
@@ -42,15 +73,7 @@ class CameraRig:
 
     def _ensure_renderer(self) -> mujoco.Renderer:
         if self._renderer is None:
-            vis = self.model.vis.global_
-            vis.offwidth, vis.offheight = max(vis.offwidth, self.width), max(vis.offheight, self.height)
-            try:
-                self._renderer = mujoco.Renderer(self.model, self.height, self.width)
-            except mujoco.FatalError as error:
-                raise RuntimeError(
-                    f"cannot create an offscreen OpenGL context ({error}); set MUJOCO_GL=egl "
-                    "(or osmesa) before mujoco is first imported, and install libegl1 libgl1-mesa-dri"
-                ) from error
+            self._renderer = make_renderer(self.model, self.height, self.width)
         return self._renderer
 
     def render(self, data: mujoco.MjData, camera: str) -> np.ndarray:

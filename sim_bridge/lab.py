@@ -17,6 +17,7 @@ import numpy as np
 
 from .cameras import CAMERA_NAMES, CameraRig
 from .controller import CartesianImpedance, ImpedanceGains
+from .gelsight import GelSight, make_pad
 from .scene import build_model
 from .tasks import MAX_STEPS, Task, make_task
 
@@ -32,6 +33,7 @@ class _Bench:
     task: Task
     controller: CartesianImpedance
     cameras: CameraRig
+    gelsight: GelSight
 
 
 @dataclass
@@ -42,6 +44,7 @@ class LabConfig:
         height, width: camera image size in pixels (paper: 240 x 320).
         cameras: which cameras to render, a subset of CAMERA_NAMES.
         render: render camera images at every step (off for physics-only runs).
+        tactile: simulate the GelSight on the left finger (obs["tactile"]; off: None).
         control_hz: goal rate; each step runs 1000 / control_hz physics ticks (paper: 10 Hz).
         max_steps: steps before an episode is truncated (paper: 300).
         workspace_low, workspace_high: box (m, world frame) that goal positions are clamped to.
@@ -53,6 +56,7 @@ class LabConfig:
     width: int = 320
     cameras: tuple[str, ...] = CAMERA_NAMES
     render: bool = True
+    tactile: bool = True
     control_hz: int = 10
     max_steps: int = MAX_STEPS
     workspace_low: tuple[float, float, float] = (0.25, -0.35, 0.0)
@@ -85,14 +89,16 @@ class Lab:
 
     # --- episode -------------------------------------------------------------------------------
 
-    def reset(self, task: str, seed: int) -> dict:
-        """Start an episode of ``task``: props randomised and the arm placed from ``seed``."""
+    def reset(self, task: str, seed: int, pad: str = "train") -> dict:
+        """Start an episode of ``task``: props randomised and the arm placed from ``seed``; the
+        GelSight wears gel ``pad`` ("train" or "test")."""
+        gel_pad = make_pad(pad)
         if task not in self._built:
             self._built[task] = self._build(task)
         bench = self._built[task]
         self.model, self.data, self.task = bench.model, bench.data, bench.task
-        self.controller, self.cameras = bench.controller, bench.cameras
-        self.task_name, self.seed = task, int(seed)
+        self.controller, self.cameras, self.gelsight = bench.controller, bench.cameras, bench.gelsight
+        self.task_name, self.seed, self.pad = task, int(seed), pad
         m, d, cfg = self.model, self.data, self.config
         rng = np.random.default_rng(self.seed)
 
@@ -108,6 +114,8 @@ class Lab:
             self._tick()
         d.time = 0.0
         mujoco.mj_forward(m, d)
+        self.gelsight.reset(gel_pad, seed=self.seed)
+        self._sense()
         self.steps = 0
         self.goal = np.array([*start, GRIPPER_MAX])
         return self.observe()
@@ -132,6 +140,7 @@ class Lab:
             saturated += self.controller.torque_saturated
         mujoco.mj_forward(self.model, self.data)  # positions, contacts and cameras of the new state
         self.task.after_step(self.data)
+        self._sense()
         self.steps += 1
         outcome = self.task.judge(self.data)
         truncated = self.steps >= cfg.max_steps and not (outcome.success or outcome.unrecoverable)
@@ -165,34 +174,37 @@ class Lab:
     # --- state ---------------------------------------------------------------------------------
 
     def observe(self) -> dict:
-        """Observation: camera images, EE position, gripper width, joint positions, tactile slot."""
+        """Observation: camera images, EE position, gripper width, joint positions, and the GelSight
+        map (240 x 320 x 3 float32: depth, strain_x, strain_y in px; None with tactile off)."""
         d = self.data
         return {
             "images": self.cameras.render_all(d) if self.config.render else {},
             "ee_pos": d.site_xpos[self.tcp].copy(),
             "gripper_width": float(d.qpos[self.fingers].sum()),
             "joint_pos": d.qpos[:7].copy(),
-            "tactile": None,  # the GelSight map (240 x 320 x 3 float32) once the sensor is fitted
+            "tactile": self.tactile,
             "time": float(d.time),
         }
 
     def physics_state(self) -> np.ndarray:
-        """The full physics state (time, qpos, qvel, actuator state, ...) as one float64 vector,
-        for another process (a camera or tactile node) to mirror this lab with ``load_state``."""
-        spec = mujoco.mjtState.mjSTATE_PHYSICS
+        """Everything that determines the next physics step (time, qpos, qvel, actuator state,
+        controls, the solver's warm start, ...) as one float64 vector, for another process (a
+        camera or tactile node) to mirror this lab exactly with ``load_state``."""
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
         state = np.empty(mujoco.mj_stateSize(self.model, spec))
         mujoco.mj_getState(self.model, self.data, state, spec)
         return state
 
     def load_state(self, state: np.ndarray) -> None:
         """Set the physics state from ``physics_state()`` of a lab on the same task."""
-        spec = mujoco.mjtState.mjSTATE_PHYSICS
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
         state = np.asarray(state, dtype=float)
         size = mujoco.mj_stateSize(self.model, spec)
         if state.shape != (size,):
             raise ValueError(f"physics state for task {self.task_name!r} must have {size} values, got shape {state.shape}")
         mujoco.mj_setState(self.model, self.data, state, spec)
         mujoco.mj_forward(self.model, self.data)
+        self._sense()
 
     def privileged_state(self) -> dict:
         """Ground truth for scripted operators: EE, gripper and the task's object poses."""
@@ -203,6 +215,7 @@ class Lab:
     def close(self) -> None:
         for bench in self._built.values():
             bench.cameras.close()
+            bench.gelsight.close()
 
     def __enter__(self) -> Lab:
         return self
@@ -223,7 +236,12 @@ class Lab:
         self.fingers = [model.joint(j).qposadr[0] for j in ("finger_left", "finger_right")]
         self.ticks_per_step = round(1.0 / (model.opt.timestep * self.config.control_hz))
         return _Bench(model, data, task, CartesianImpedance(model, data, self.config.gains),
-                      CameraRig(model, self.config.height, self.config.width, self.config.cameras))
+                      CameraRig(model, self.config.height, self.config.width, self.config.cameras),
+                      GelSight(model))
+
+    def _sense(self) -> None:
+        """Advance the GelSight by one frame (10 Hz) on the current state."""
+        self.tactile = self.gelsight.update(self.data) if self.config.tactile else None
 
     def _tick(self) -> None:
         mujoco.mj_step1(self.model, self.data)

@@ -143,7 +143,8 @@ class UsbPlugOperator(ScriptedOperator):
         if self.phase == "insert":
             lateral = port[:2] - tip[:2]
             target = self.goal + np.array([*(0.5 * lateral), 0.0])
-            target[2] = above[2] - usb.PORT_DEPTH - 0.002  # press slightly past the port floor
+            # press toward the port floor, but never more than 4 mm ahead of the hand (about 8 N)
+            target[2] = max(above[2] - usb.PORT_DEPTH - 0.002, ee[2] - 0.004)
             depth = port[2] - tip[2]
             if self.phase_steps > 12 and depth < 0.002:  # jammed on the rim: back off and realign
                 self.enter("align")

@@ -32,7 +32,9 @@ def test_observation_contents(lab):
         assert image.std() > 5  # something is in view
     assert obs["ee_pos"].shape == (3,) and obs["joint_pos"].shape == (7,)
     assert 0.079 < obs["gripper_width"] <= 0.0801  # starts open
-    assert obs["tactile"] is None  # filled once the GelSight sensor is fitted
+    assert obs["tactile"].shape == (240, 320, 3) and obs["tactile"].dtype == np.float32
+    with Lab(LabConfig(render=False, tactile=False)) as bare:
+        assert bare.reset("usb_plug", seed=3)["tactile"] is None
 
 
 def test_default_resolution_is_the_papers():

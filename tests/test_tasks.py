@@ -123,7 +123,7 @@ def force_slip(lab, dx):
     lab.task.slip = np.array([dx, 0.0, -0.001])
 
 
-@pytest.mark.parametrize("dx", [0.0025, -0.0025])
+@pytest.mark.parametrize("dx", [usb.SLIP_X, -usb.SLIP_X])
 def test_insertion_needs_feedback_about_the_slip(lab, dx):
     seed = 7
     lab.reset("usb_plug", seed)
@@ -132,7 +132,7 @@ def test_insertion_needs_feedback_about_the_slip(lab, dx):
     info = {"done": False}
     while not info["done"]:
         _, info = lab.step(operator.act(lab.privileged_state()))
-    assert not info["success"], "a 2.5 mm in-hand offset must not be insertable blind"
+    assert not info["success"], "the largest in-hand offset must not be insertable blind"
 
     lab.reset("usb_plug", seed)
     force_slip(lab, dx)

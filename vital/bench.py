@@ -16,16 +16,17 @@ def bench_sim(task: str, height: int = 240, width: int = 320, seed: int = 0, rep
     """Real-time factors of one scripted episode replayed with and without the six cameras.
 
     physics_rtf: simulated seconds per wall-clock second of physics + impedance control alone.
-    sensors_rtf: the same with all six cameras rendered at every 10 Hz step.
+    cameras_rtf: the same with all six cameras rendered at every 10 Hz step.
+    sensors_rtf: the same with the six cameras and the GelSight at every 10 Hz step.
     Each figure is the best of ``repeats`` replays of the same goals.
     """
-    lab = Lab(LabConfig(height=height, width=width, render=False))
+    lab = Lab(LabConfig(height=height, width=width, render=False, tactile=False))
     goals: list[np.ndarray] = []
     run_episode(lab, task, seed, on_step=lambda obs, goal, info: goals.append(goal))
     sim_seconds = len(goals) / lab.config.control_hz
 
-    def replay(render: bool) -> float:
-        lab.config.render = render
+    def replay(render: bool, tactile: bool) -> float:
+        lab.config.render, lab.config.tactile = render, tactile
         best = np.inf
         for _ in range(repeats):
             lab.reset(task, seed)
@@ -35,7 +36,9 @@ def bench_sim(task: str, height: int = 240, width: int = 320, seed: int = 0, rep
             best = min(best, time.perf_counter() - start)
         return best
 
-    physics, sensors = replay(render=False), replay(render=True)
+    physics = replay(render=False, tactile=False)
+    cameras = replay(render=True, tactile=False)
+    sensors = replay(render=True, tactile=True)
     frames = 60  # camera frames alone, on the final state
     start = time.perf_counter()
     for i in range(frames):
@@ -46,6 +49,7 @@ def bench_sim(task: str, height: int = 240, width: int = 320, seed: int = 0, rep
         "task": task, "height": height, "width": width, "steps": len(goals), "cameras": len(CAMERA_NAMES),
         "sim_seconds": sim_seconds,
         "physics_rtf": sim_seconds / physics,
+        "cameras_rtf": sim_seconds / cameras,
         "sensors_rtf": sim_seconds / sensors,
         "ms_per_step_physics": 1000 * physics / len(goals),
         "ms_per_step_sensors": 1000 * sensors / len(goals),
@@ -56,7 +60,7 @@ def bench_sim(task: str, height: int = 240, width: int = 320, seed: int = 0, rep
 def bench_operators(tasks: list[str], episodes: int, first_seed: int = 0) -> dict:
     """Scripted success rate and episode length per task over seeds first_seed .. first_seed + episodes."""
     results = {}
-    with Lab(LabConfig(render=False)) as lab:
+    with Lab(LabConfig(render=False, tactile=False)) as lab:
         for task in tasks:
             runs = [run_episode(lab, task, seed)
                     for seed in tqdm(range(first_seed, first_seed + episodes), desc=task, leave=False)]

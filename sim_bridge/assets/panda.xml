@@ -17,7 +17,8 @@
     - Joints are driven by torque motors (the Cartesian impedance controller computes torques).
     - The gripper is one force-limited position actuator on the finger-width tendon (ctrl in metres
       of opening, 0 to 0.08), standing in for the Franka Hand's grasp action.
-    - Finger pads are flat 18 x 22 mm boxes: the left one carries the GelSight gel (issue 3).
+    - Finger pads are flat 18 x 22 mm boxes; the left one carries the GelSight gel and, behind it, the
+      orthographic camera that the tactile model renders depth with (sim_bridge/gelsight.py).
 -->
 <mujoco model="panda">
   <compiler angle="radian" autolimits="true"/>
@@ -100,6 +101,9 @@
                         <geom class="arm_visual" type="box" pos="0 0.01 0.024" size="0.011 0.008 0.022" material="panda_dark"/>
                         <geom name="left_pad" class="finger_pad" pos="0 0.001 0.034" size="0.009 0.001 0.011" material="gel"/>
                         <site name="left_pad" pos="0 0 0.034" size="0.002" group="4"/>
+                        <!-- GelSight Mini: orthographic camera 30 mm behind the gel looking at it; image
+                             240 x 320 px at 0.0634 mm (15.2 x 20.3 mm), columns along the finger -->
+                        <camera name="gelsight" pos="0 0.03 0.034" xyaxes="0 0 1 1 0 0" orthographic="true" fovy="0.015216"/>
                       </body>
                       <body name="right_finger" pos="0 0 0.0584" quat="0 0 0 1">
                         <inertial pos="0 0.01 0.03" mass="0.015" diaginertia="2.375e-06 2.375e-06 7.5e-07"/>
@@ -138,8 +142,10 @@
     <motor name="joint5" joint="joint5" ctrlrange="-12 12"/>
     <motor name="joint6" joint="joint6" ctrlrange="-12 12"/>
     <motor name="joint7" joint="joint7" ctrlrange="-12 12"/>
-    <!-- width servo: force = 2000 N/m * (ctrl - width) - 100 Ns/m * d(width), limited to 40 N -->
+    <!-- width servo: force = 10 kN/m * (ctrl - width) - 100 Ns/m * d(width), limited to 40 N, so a
+         grasp (ctrl 0 on anything wider than 4 mm) squeezes with the full 40 N like the Franka Hand's
+         force-controlled grasp -->
     <general name="gripper" tendon="finger_width" ctrlrange="0 0.08" forcerange="-40 40"
-             gainprm="2000" biastype="affine" biasprm="0 -2000 -100"/>
+             gainprm="10000" biastype="affine" biasprm="0 -10000 -100"/>
   </actuator>
 </mujoco>

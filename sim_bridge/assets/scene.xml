@@ -14,7 +14,7 @@
     <global offwidth="640" offheight="480"/>
     <quality shadowsize="0" offsamples="0"/>
     <headlight ambient="0.45 0.45 0.45" diffuse="0.35 0.35 0.35" specular="0.1 0.1 0.1"/>
-    <map znear="0.01" zfar="20"/>
+    <map znear="0.005" zfar="10"/>
   </visual>
 
   <default>

@@ -1,11 +1,11 @@
 """USB plugging: pull a USB-A plug from its holder and insert it into the last port of a hub.
 
 Holder and hub stand at fixed positions, as in the paper. What makes the task need feedback:
-- the port fits the plug's 12 x 4.5 mm shell with 0.3 mm total clearance; a 0.8 mm rounded rim
-  (the port's metal shell) guides a plug that arrives within about 1 mm, anything further off
-  lands on the rim or the hub face and jams;
+- the port fits the plug's 12 x 4.5 mm shell with 0.3 mm total clearance; a 0.5 mm rounded rim
+  (the port's metal shell) and the arm's compliance guide in a plug that arrives within about a
+  millimetre, anything further off lands on the rim or the hub face and jams;
 - as the plug leaves the holder it slips in the fingers by an amount drawn per episode (up to
-  2.5 mm sideways and 3 mm along its axis), so where the hand must go depends on where the plug
+  3 mm sideways and 3 mm along its axis), so where the hand must go depends on where the plug
   sits in it, which only the wrist camera and the finger's tactile sensor can tell.
 """
 
@@ -18,11 +18,15 @@ from ..scene import box
 from .base import Outcome, Task, free_joint_qpos, free_joint_qvel, pose, tilt
 
 SHELL = np.array([0.006, 0.00225, 0.006])      # half sizes of the plug's metal shell (12 x 4.5 x 12 mm)
-HOUSING = np.array([0.008, 0.004, 0.012])      # half sizes of the moulded housing the fingers hold
+HOUSING = np.array([0.0065, 0.004, 0.012])     # half sizes of the moulded housing the fingers hold
+# Three grip ridges on each broad face of the housing (0.3 mm high, 1 mm wide, over its upper 16 mm):
+# the GelSight sees them as stripes whose position and ends show where the plug sits in the hand.
+RIDGE_X = (-0.004, 0.0, 0.004)
+RIDGE = np.array([0.0005, 0.00015, 0.008])
 CLEARANCE = 0.0003                             # port opening minus shell, total (m)
 PORT = SHELL[:2] + CLEARANCE / 2               # half sizes of the port opening
 PORT_DEPTH = 0.012
-RIM = 0.0008                                   # radius of the rounded rim around the target port
+RIM = 0.0005                                   # radius of the rounded rim around the target port
 HUB_POS = np.array([0.56, -0.10])
 HUB = np.array([0.045, 0.0175, 0.011])         # half sizes; hub top at z = 0.022
 HUB_TOP = 2 * HUB[2]
@@ -35,7 +39,7 @@ SLOT = SHELL[:2] + 0.0005                      # holder slot: 1 mm clearance, lo
 SLOT_DEPTH = 0.010
 TIP_BELOW_CENTRE = HOUSING[2] + 2 * SHELL[2]   # plug tip below the housing centre (plug body origin)
 SUCCESS_DEPTH = 0.7 * PORT_DEPTH               # shell this deep in the port counts as plugged in
-SLIP_X = 0.0025                                # in-hand slip drawn from U(-SLIP_X, SLIP_X) along x
+SLIP_X = 0.003                                 # in-hand slip drawn from U(-SLIP_X, SLIP_X) along x
 SLIP_Z = 0.003                                 # and U(-SLIP_Z, 0) along the plug axis (it slides down)
 
 PLASTIC = dict(friction="0.8 0.01 0.001")
@@ -88,8 +92,11 @@ def _holder_geoms() -> list[str]:
 
 def _plug_geoms() -> list[str]:
     shell_z = -(HOUSING[2] + SHELL[2])
+    ridges = [box(None, (x, side * (HOUSING[1] + RIDGE[1]), HOUSING[2] - RIDGE[2]), RIDGE,
+                  (0.12, 0.12, 0.13, 1), mass=0, **PLASTIC) for x in RIDGE_X for side in (1, -1)]
     return [
         box("plug_housing", (0, 0, 0), HOUSING, (0.08, 0.08, 0.09, 1), density=1200, **PLASTIC),
+        *ridges,
         box("plug_shell", (0, 0, shell_z), SHELL, (0.8, 0.8, 0.82, 1), density=3000, **METAL),
         '<geom type="capsule" fromto="0 0 0.012 0 0.004 0.05" size="0.0025" rgba="0.1 0.1 0.1 1" '
         'contype="0" conaffinity="0" mass="0"/>',
