@@ -16,8 +16,9 @@ The model, step by step:
    TACTO / Taxim do) with the contact core pinned, then low-passed by the 1 mm protective cover.
 3. Shear: the gel surface under the contact stretches by s = F_t / K_SHEAR (a static side load
    stays visible) plus the relative tangential motion of object and pad integrated while the
-   contact sticks; |s| is capped by the friction cone mu F_n / K_SHEAR (beyond it the contact
-   slips and the excess is released), and s returns to zero when contact is lost. The field is s
+   contact sticks. The friction cone caps it: once |s| would exceed mu F_n / K_SHEAR the contact
+   slips and the integrated part is released (as when the plug slides in the fingers); s returns
+   to zero when contact is lost. The field is s
    weighted by the smoothed contact pressure, spread wider by an elastic kernel.
 4. Markers sample the shear field on a 7 x 9 grid (raw displacements available); the dense strain
    map is interpolated back from them.
@@ -25,7 +26,8 @@ The model, step by step:
    the paper's pad swap between data collection and evaluation can be reproduced.
 
 Force-to-depth scale: K_GEL = 5e8 N/m^3, i.e. 40 N spread over the whole 15.2 x 20.3 mm sensing
-area indents 0.26 mm = 4.1 px, and over the plug's 8 mm wide housing side 0.49 mm = 7.8 px; shear K_SHEAR = 1.6e4 N/m, i.e. 10 N tangential = 0.63 mm = 10 px.
+area indents 0.26 mm = 4.1 px, and over the plug's 8 mm wide housing side 0.49 mm = 7.8 px; shear K_SHEAR = 4e4 N/m, i.e. 10 N tangential = 0.25 mm = 3.9 px, and a
+40 N grasp sticks up to 1.2 mm = 19 px of stretch before it slips.
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ PIXEL = MM_PER_PIXEL / 1000            # m
 PIXEL_AREA = PIXEL * PIXEL             # m^2
 MARKER_ROWS, MARKER_COLS = 7, 9
 K_GEL = 5.0e8                          # N/m^3: pressure per metre of indentation
-K_SHEAR = 1.6e4                        # N/m: tangential stiffness of the gel under a contact
+K_SHEAR = 4.0e4                        # N/m: tangential stiffness of the gel under a contact
 CAMERA_BEHIND_GEL = 0.03               # m, gelsight camera to gel surface (assets/panda.xml)
 CONTACT_REACH = 0.0008                 # m: surfaces further than this from the gel never press it
 MAX_INDENT = 0.002                     # m: the gel is 2 mm thick
@@ -166,7 +168,13 @@ class GelSight:
         self._wx, self._wy = tent_weights(xs, WIDTH), tent_weights(ys, HEIGHT)
         u, v = np.meshgrid(np.arange(WIDTH) + 0.5, np.arange(HEIGHT) + 0.5)
         d2 = (u - pad.wear_centre[0]) ** 2 + (v - pad.wear_centre[1]) ** 2
-        self._sensitivity = (1.0 - pad.wear * np.exp(-d2 / (2 * pad.wear_radius ** 2))).astype(np.float32)
+        sensitivity = 1.0 - pad.wear * np.exp(-d2 / (2 * pad.wear_radius ** 2))
+        self._gain = (pad.gain * sensitivity).astype(np.float32)
+        cols = np.clip(xs.astype(int), 0, WIDTH - 1)
+        rows = np.clip(ys.astype(int), 0, HEIGHT - 1)
+        self._grid = np.ix_(rows, cols)
+        self._coarse_grid = np.ix_(rows // 4, cols // 4)
+        self._marker_shape = (MARKER_ROWS, MARKER_COLS, 2)
         self.markers = np.zeros((MARKER_ROWS, MARKER_COLS, 2), np.float32)
         self.normal_force = 0.0
         self.tangential_force = np.zeros(2)
@@ -181,12 +189,13 @@ class GelSight:
         self._advance_shear(data, normal, tangential, body, point)
         indent = self._indentation(data, normal) if normal > 0 else None
         if indent is None:
-            zero = np.zeros((HEIGHT, WIDTH), np.float32)
-            return self._measure(zero, zero, zero)
-        # shear lives where the gel is pressed, spread by the gel's elasticity
-        spread = cv2.GaussianBlur(indent * np.float32(1.0 / max(float(indent.max()), 1e-12)), (0, 0), 12.0)
-        return self._measure(indent / PIXEL, spread * np.float32(self.shear[0] / PIXEL),
-                             spread * np.float32(self.shear[1] / PIXEL))
+            return self._measure(np.zeros((HEIGHT, WIDTH), np.float32), np.zeros(self._marker_shape, np.float32))
+        # shear lives where the gel is pressed, spread by the gel's elasticity; only the markers see it
+        coarse = cv2.resize(indent, (WIDTH // 4, HEIGHT // 4), interpolation=cv2.INTER_AREA)
+        spread = cv2.GaussianBlur(coarse / max(float(coarse.max()), 1e-12), (0, 0), 3.0)
+        at_markers = spread[self._coarse_grid]
+        shear_px = self.shear / PIXEL
+        return self._measure(indent / PIXEL, at_markers[..., None] * shear_px.astype(np.float32))
 
     def _pad_contacts(self, data: mujoco.MjData):
         """Total normal force (N), tangential force on the gel in sensor (x, y) (N), the body pressing
@@ -257,11 +266,11 @@ class GelSight:
         if self._last_contact is not None and self._last_contact[0] == body:
             self.shear_stick += self._relative_motion(data, body, *self._last_contact[1:])
         cap = self.friction * normal / K_SHEAR
-        total = tangential / K_SHEAR + self.shear_stick
-        norm = float(np.linalg.norm(total))
-        if norm > cap:  # slip: the stuck patch lets go back to the friction cone
-            total *= cap / norm
-            self.shear_stick = total - tangential / K_SHEAR
+        load = tangential / K_SHEAR
+        total = load + self.shear_stick
+        if np.linalg.norm(total) > cap:  # slip: the stuck patch lets go, only the load stretches the gel
+            self.shear_stick[:] = 0.0
+            total = load * min(1.0, cap / max(float(np.linalg.norm(load)), 1e-12))
         self.shear = total
         self._last_contact = (body, point, self._poses(data, body))
 
@@ -280,24 +289,20 @@ class GelSight:
         moved = now_pad - point
         return np.array([moved[2], -moved[0]])
 
-    def _measure(self, depth_px, field_x, field_y) -> np.ndarray:
-        """What the pad reports: gain and wear, markers, blur, noise and zero offset."""
+    def _measure(self, depth_px: np.ndarray, shear_at_markers: np.ndarray) -> np.ndarray:
+        """What the pad reports: gain and wear, blur, noise and zero offset on the depth; markers
+        displaced by the shear (7 x 9 x 2 px) with noise, spread back to a dense map."""
         pad = self.pad
         # noise is a function of (episode seed, simulated time) alone, so that any process that
         # mirrors the same states (a ROS sensor node, say) reports the same frames
         rng = np.random.default_rng((self.seed, int(round(self._time * 1000))))
-        gain = pad.gain * self._sensitivity
-        depth = depth_px * gain
+        depth = depth_px * self._gain
         if pad.blur_px > 0:
             depth = cv2.GaussianBlur(depth, (0, 0), pad.blur_px)
-        depth += rng.normal(0.0, pad.depth_noise, depth.shape).astype(np.float32)
-        # markers: sample the shear field at the grid, add noise, spread back to a dense map
-        cols = np.clip(self.marker_xs.astype(int), 0, WIDTH - 1)
-        rows = np.clip(self.marker_ys.astype(int), 0, HEIGHT - 1)
-        grid = np.ix_(rows, cols)
-        markers = np.stack([(field_x * gain)[grid], (field_y * gain)[grid]], axis=-1)
-        markers += rng.normal(0.0, pad.marker_noise, markers.shape)
-        self.markers = markers.astype(np.float32)
+        depth += pad.depth_noise * rng.standard_normal(depth.shape, dtype=np.float32)
+        markers = shear_at_markers * self._gain[self._grid][..., None]
+        markers += pad.marker_noise * rng.standard_normal(markers.shape, dtype=np.float32)
+        self.markers = markers
         out = np.empty((HEIGHT, WIDTH, 3), np.float32)
         out[..., 0] = depth + pad.offset[0]
         out[..., 1] = self._wy @ markers[..., 0] @ self._wx.T + pad.offset[1]
@@ -305,11 +310,25 @@ class GelSight:
         return out
 
     def _render_depth(self, data: mujoco.MjData) -> np.ndarray:
+        """Distance (m) from the gelsight camera's image plane to the first prop, 240 x 320."""
         if self._renderer is None:
             self._renderer = make_renderer(self.model, HEIGHT, WIDTH)
             self._renderer.enable_depth_rendering()
         self._renderer.update_scene(data, camera=self.camera, scene_option=self._scene_option)
-        return self._renderer.render()
+        # mujoco.Renderer linearises depth for a perspective camera; this one is orthographic, so
+        # undo that to the reversed-Z buffer value w and map it linearly: d = far - w (far - near)
+        near, far, c_coef, d_coef = self._depth_coefficients
+        w = d_coef / self._renderer.render().astype(np.float64) - c_coef
+        return (far - w * (far - near)).astype(np.float32)
+
+    @property
+    def _depth_coefficients(self) -> tuple[float, float, float, float]:
+        extent = self.model.stat.extent
+        near = np.float32(self.model.vis.map.znear * extent)
+        far = np.float32(self.model.vis.map.zfar * extent)
+        c_coef = np.float32(-0.5) * (-(far + near) / (far - near)) - np.float32(0.5)
+        d_coef = np.float32(-0.5) * (-(np.float32(2) * far * near) / (far - near))
+        return float(near), float(far), float(c_coef), float(d_coef)
 
     def close(self) -> None:
         if self._renderer is not None:

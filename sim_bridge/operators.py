@@ -152,6 +152,21 @@ class UsbPlugOperator(ScriptedOperator):
         raise AssertionError(self.phase)
 
 
+class BlindUsbPlugOperator(UsbPlugOperator):
+    """A baseline without feedback after the grasp: it carries the plug as if it still sat where it
+    was grasped, so it never learns of the slip (used to show that the task needs feedback)."""
+
+    task = "usb_plug_blind"
+
+    def plan(self, state):
+        objects = dict(state["objects"])
+        if self.phase not in ("start", "approach", "descend", "close"):
+            if not hasattr(self, "grasp_offset"):
+                self.grasp_offset = objects["plug_tip"] - state["ee_pos"]
+            objects["plug_tip"] = state["ee_pos"] + self.grasp_offset
+        return super().plan({**state, "objects": objects})
+
+
 class StackOperator(ScriptedOperator):
     """Grasp the top block near its top, lift clear, carry over the lower block, lower, release, retreat."""
 
@@ -228,23 +243,34 @@ OPERATORS: dict[str, type[ScriptedOperator]] = {
 }
 
 
-def make_operator(task: str, seed: int) -> ScriptedOperator:
+def make_operator(task: str, seed: int, blind: bool = False) -> ScriptedOperator:
+    """The scripted operator for ``task``; ``blind`` gives the no-feedback usb_plug baseline."""
+    if blind:
+        if task != "usb_plug":
+            raise ValueError(f"the blind operator exists for usb_plug only, not {task!r}")
+        return BlindUsbPlugOperator(seed)
     try:
         return OPERATORS[task](seed)
     except KeyError:
         raise ValueError(f"no scripted operator for task {task!r}; valid tasks: {', '.join(OPERATORS)}") from None
 
 
-def run_episode(lab, task: str, seed: int, operator_seed: int | None = None, on_step=None) -> dict:
+def run_episode(lab, task: str, seed: int, operator_seed: int | None = None, on_step=None,
+                goal_noise: float = 0.0, blind: bool = False, pad: str = "train") -> dict:
     """Reset ``lab`` to (task, seed) and let the scripted operator work until done.
 
-    ``on_step(obs, goal, info)`` is called after every step. Returns a summary of the episode.
+    ``goal_noise``: std (m) of Gaussian noise added to each goal position, as in the paper's
+    evaluation (0.0025); drawn from its own generator seeded by ``seed``. ``on_step(obs, goal,
+    info)`` is called after every step with the goal as sent. Returns a summary of the episode.
     """
-    obs = lab.reset(task, seed)
-    operator = make_operator(task, seed if operator_seed is None else operator_seed)
+    obs = lab.reset(task, seed, pad=pad)
+    operator = make_operator(task, seed if operator_seed is None else operator_seed, blind=blind)
+    noise = np.random.default_rng([seed, 2500])
     info = {"done": False}
     while not info["done"]:
         goal = operator.act(lab.privileged_state())
+        if goal_noise > 0:
+            goal = goal + np.array([*noise.normal(0.0, goal_noise, 3), 0.0])
         obs, info = lab.step(goal)
         if on_step is not None:
             on_step(obs, goal, info)

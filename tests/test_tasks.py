@@ -107,18 +107,6 @@ def test_plug_slips_in_the_fingers_by_a_seeded_amount(lab):
     assert np.ptp(offsets[:, 0]) > 0.001  # in-hand position varies by millimetres across episodes
 
 
-class BlindUsbOperator(UsbPlugOperator):
-    """Carries the plug as if it still sat where it was grasped: no feedback after the slip."""
-
-    def plan(self, state):
-        objs = dict(state["objects"])
-        if self.phase in ("lift", "transfer", "align", "insert"):
-            if not hasattr(self, "grasp_offset"):
-                self.grasp_offset = objs["plug_tip"] - state["ee_pos"]
-            objs["plug_tip"] = state["ee_pos"] + self.grasp_offset
-        return super().plan({**state, "objects": objs})
-
-
 def force_slip(lab, dx):
     lab.task.slip = np.array([dx, 0.0, -0.001])
 
@@ -128,7 +116,7 @@ def test_insertion_needs_feedback_about_the_slip(lab, dx):
     seed = 7
     lab.reset("usb_plug", seed)
     force_slip(lab, dx)
-    operator = BlindUsbOperator(seed)
+    operator = make_operator("usb_plug", seed, blind=True)
     info = {"done": False}
     while not info["done"]:
         _, info = lab.step(operator.act(lab.privileged_state()))
