@@ -24,6 +24,8 @@ The model, step by step:
    map is interpolated back from them.
 5. The pad (``GelPad``): gain, zero offset, extra blur, noise, marker-grid phase and wear, so that
    the paper's pad swap between data collection and evaluation can be reproduced.
+6. Values are reported in steps of 1/32 px, as a real sensor's processing reports a finite
+   resolution; stored losslessly, such maps compress about tenfold.
 
 Force-to-depth scale: K_GEL = 5e8 N/m^3, i.e. 40 N spread over the whole 15.2 x 20.3 mm sensing
 area indents 0.26 mm = 4.1 px, and over the plug's 8 mm wide housing side 0.49 mm = 7.8 px; shear K_SHEAR = 4e4 N/m, i.e. 10 N tangential = 0.25 mm = 3.9 px, and a
@@ -50,6 +52,8 @@ K_SHEAR = 4.0e4                        # N/m: tangential stiffness of the gel un
 CAMERA_BEHIND_GEL = 0.03               # m, gelsight camera to gel surface (assets/panda.xml)
 CONTACT_REACH = 0.0008                 # m: surfaces further than this from the gel never press it
 MAX_INDENT = 0.002                     # m: the gel is 2 mm thick
+QUANTUM = 1.0 / 32.0                   # px: output resolution (2 um of depth), far finer than the
+                                       # real sensor's, and what lets recorded maps compress
 COVER_SIGMA_PX = 6.0                   # the 1 mm Ecoflex cover's low-pass
 PYRAMID = ((1.0, 0.35), (3.0, 0.25), (8.0, 0.15), (20.0, 0.08))  # (sigma in coarse px, weight)
 
@@ -89,8 +93,10 @@ class GelPad:
             raise ValueError(f"GelPad.wear must be below 1, got {self.wear!r}")
 
     def noise_floor(self) -> np.ndarray:
-        """Per-channel bound that an untouched pad stays within (offset + 6 sigma of its noise)."""
-        return np.abs(self.offset) + 6 * np.array([self.depth_noise, self.marker_noise, self.marker_noise])
+        """Per-channel bound that an untouched pad stays within: offset + 6 sigma of its noise + the
+        rounding to the output resolution."""
+        sigma = np.array([self.depth_noise, self.marker_noise, self.marker_noise])
+        return np.abs(self.offset) + 6 * sigma + QUANTUM / 2
 
 
 PADS = {
@@ -307,7 +313,7 @@ class GelSight:
         out[..., 0] = depth + pad.offset[0]
         out[..., 1] = self._wy @ markers[..., 0] @ self._wx.T + pad.offset[1]
         out[..., 2] = self._wy @ markers[..., 1] @ self._wx.T + pad.offset[2]
-        return out
+        return np.round(out * (1.0 / QUANTUM)) * np.float32(QUANTUM)
 
     def _render_depth(self, data: mujoco.MjData) -> np.ndarray:
         """Distance (m) from the gelsight camera's image plane to the first prop, 240 x 320."""

@@ -174,17 +174,25 @@ class Lab:
     # --- state ---------------------------------------------------------------------------------
 
     def observe(self) -> dict:
-        """Observation: camera images, EE position, gripper width, joint positions, and the GelSight
+        """Observation: camera images, EE position and orientation (w, x, y, z), gripper width, joint
+        positions, and the GelSight
         map (240 x 320 x 3 float32: depth, strain_x, strain_y in px; None with tactile off)."""
         d = self.data
         return {
             "images": self.cameras.render_all(d) if self.config.render else {},
             "ee_pos": d.site_xpos[self.tcp].copy(),
+            "ee_quat": self._tcp_quat(),
             "gripper_width": float(d.qpos[self.fingers].sum()),
             "joint_pos": d.qpos[:7].copy(),
             "tactile": self.tactile,
             "time": float(d.time),
         }
+
+    def _tcp_quat(self) -> np.ndarray:
+        """TCP orientation as a unit quaternion (w, x, y, z), world frame."""
+        quat = np.empty(4)
+        mujoco.mju_mat2Quat(quat, self.data.site_xmat[self.tcp])
+        return quat
 
     def physics_state(self) -> np.ndarray:
         """Everything that determines the next physics step (time, qpos, qvel, actuator state,
@@ -198,7 +206,7 @@ class Lab:
     def load_state(self, state: np.ndarray) -> None:
         """Set the physics state from ``physics_state()`` of a lab on the same task."""
         spec = mujoco.mjtState.mjSTATE_INTEGRATION
-        state = np.asarray(state, dtype=float)
+        state = np.array(state, dtype=float)  # a writable copy (mj_setState rejects read-only input)
         size = mujoco.mj_stateSize(self.model, spec)
         if state.shape != (size,):
             raise ValueError(f"physics state for task {self.task_name!r} must have {size} values, got shape {state.shape}")

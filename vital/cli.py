@@ -34,13 +34,34 @@ def _cmd_bench_sim(args: argparse.Namespace) -> int:
 def _cmd_bench_operators(args: argparse.Namespace) -> int:
     from .bench import bench_operators
 
-    result = bench_operators(args.task or _task_names(), args.episodes, first_seed=args.first_seed)
+    tasks = args.task or (["usb_plug"] if args.blind else _task_names())
+    result = bench_operators(tasks, args.episodes, first_seed=args.first_seed, goal_noise=args.noise,
+                             blind=args.blind)
     if args.json:
         _print_json(result)
     else:
         for task, r in result.items():
             print(f"{task}: success {r['success_rate']:.2f} over {r['episodes']} episodes, "
                   f"mean length {r['mean_length']:.0f} steps")
+    return 0
+
+
+def _cmd_bench_gelsight(args: argparse.Namespace) -> int:
+    from .bench import bench_gelsight
+
+    result = bench_gelsight(args.task, pad=args.pad, one_core=not args.all_cores)
+    if args.json:
+        _print_json(result)
+    else:
+        print(f"GelSight: {result['ms_per_frame']:.2f} ms per frame (p95 {result['p95_ms']:.2f}) "
+              f"over {result['frames']} frames of {args.task}")
+    return 0
+
+
+def _cmd_figure_gelsight(args: argparse.Namespace) -> int:
+    from .figures import gelsight_figure
+
+    print(gelsight_figure(Path(args.out), seed=args.seed))
     return 0
 
 
@@ -59,6 +80,70 @@ def _task(name: str) -> str:
     return name
 
 
+# --- recording and the ROS graph (vital.collect, vital.bags, vital.bringup) --------------------
+
+def _cmd_collect(args: argparse.Namespace) -> int:
+    from .collect import collect
+
+    results = collect(args.task, args.episodes, Path(args.out), first_seed=args.seed, pad=args.pad,
+                      height=args.height, width=args.width)
+    print(f"{args.task}: {sum(r['success'] for r in results)}/{len(results)} successful episodes under "
+          f"{Path(args.out) / args.task}")
+    return 0
+
+
+def _cmd_bags(args: argparse.Namespace) -> int:
+    from . import bags
+
+    found = bags.scan(Path(args.root))
+    for path in found["unfinished"]:
+        if not args.recover:
+            print(f"unfinished: {path} (cut short; --recover salvages its complete chunks)")
+            continue
+        try:
+            print(f"recovered: {bags.recover(path)} ({bags.read_metadata(path)['message_count']} messages)")
+        except bags.IncompleteEpisode as error:
+            print(f"incomplete: {error}")
+    print(f"{len(found['finished'])} finished, {len(found['unfinished'])} unfinished episode bags under {args.root}")
+    return 0
+
+
+def _cmd_bringup(args: argparse.Namespace) -> int:
+    from .bringup import BringupConfig, bringup
+
+    return bringup(BringupConfig(task=args.task, operator=args.operator, record=args.record, out=args.out,
+                                 seed=args.seed, pad=args.pad, height=args.height, width=args.width,
+                                 camera_processes=args.camera_processes, episodes=args.episodes))
+
+
+def _add_recording_commands(sub, bench_sub) -> None:
+    collect = sub.add_parser("collect", help="scripted episodes straight to bags, without ROS")
+    collect.add_argument("--task", type=_task, required=True)
+    collect.add_argument("--episodes", type=int, required=True)
+    collect.add_argument("--out", default="bags", help="bag root; episodes go to OUT/<task>/episode_NNNN (default: bags)")
+    collect.add_argument("--seed", type=int, default=0, help="seed of the first episode; then +1 each (default: 0)")
+    collect.add_argument("--pad", choices=("train", "test"), default="train", help="gel pad (default: train)")
+    collect.add_argument("--height", type=int, default=240)
+    collect.add_argument("--width", type=int, default=320)
+    collect.set_defaults(func=_cmd_collect)
+    bags = sub.add_parser("bags", help="list finished and unfinished episode bags; recover cut ones")
+    bags.add_argument("root", nargs="?", default="bags")
+    bags.add_argument("--recover", action="store_true", help="rewrite the complete chunks of cut episodes")
+    bags.set_defaults(func=_cmd_bags)
+    up = sub.add_parser("bringup", help="start the ROS 2 node graph as processes; Ctrl-C stops it")
+    up.add_argument("--task", type=_task, required=True)
+    up.add_argument("--operator", choices=("scripted", "keyboard", "vr", "none"), default="scripted")
+    up.add_argument("--record", action="store_true", help="also start the recorder (bags under --out)")
+    up.add_argument("--out", default="bags")
+    up.add_argument("--seed", type=int, default=0)
+    up.add_argument("--pad", choices=("train", "test"), default="train")
+    up.add_argument("--height", type=int, default=240)
+    up.add_argument("--width", type=int, default=320)
+    up.add_argument("--camera-processes", type=int, default=2)
+    up.add_argument("--episodes", type=int, default=0, help="with --record: stop after this many (0: never)")
+    up.set_defaults(func=_cmd_bringup)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="vital", description="VITaL Lab: visuo-tactile imitation learning.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -68,6 +153,13 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--task", type=_task, action="append", help="task (repeatable; default: all)")
     demo.add_argument("--seed", type=int, default=0, help="episode seed (default: 0)")
     demo.set_defaults(func=_cmd_demo)
+
+    figure = sub.add_parser("figure", help="figures from the simulated lab")
+    figure_sub = figure.add_subparsers(dest="figure", required=True)
+    gel_figure = figure_sub.add_parser("gelsight", help="LAB previews of typical contacts and of both gel pads")
+    gel_figure.add_argument("--out", default="docs/gelsight.png")
+    gel_figure.add_argument("--seed", type=int, default=3)
+    gel_figure.set_defaults(func=_cmd_figure_gelsight)
 
     bench = sub.add_parser("bench", help="benchmarks that print figures")
     bench_sub = bench.add_subparsers(dest="bench", required=True)
@@ -82,8 +174,17 @@ def build_parser() -> argparse.ArgumentParser:
     ops.add_argument("--task", type=_task, action="append", help="task (repeatable; default: all)")
     ops.add_argument("--episodes", type=int, default=50)
     ops.add_argument("--first-seed", type=int, default=0)
+    ops.add_argument("--noise", type=float, default=0.0, help="std (m) of Gaussian goal noise (paper: 0.0025)")
+    ops.add_argument("--blind", action="store_true", help="usb_plug operator without feedback after the grasp")
     ops.add_argument("--json", action="store_true", help="print one JSON object")
     ops.set_defaults(func=_cmd_bench_operators)
+    gel = bench_sub.add_parser("gelsight", help="milliseconds per simulated GelSight frame")
+    gel.add_argument("--task", type=_task, default="usb_plug")
+    gel.add_argument("--pad", choices=["train", "test"], default="train")
+    gel.add_argument("--all-cores", action="store_true", help="do not pin the process to one core")
+    gel.add_argument("--json", action="store_true", help="print one JSON object")
+    gel.set_defaults(func=_cmd_bench_gelsight)
+    _add_recording_commands(sub, bench_sub)
     return parser
 
 

@@ -1,0 +1,162 @@
+"""Episode bags: both readers open them, metadata v9 is complete, cut bags recover, a full disk."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from mcap_ros2.reader import read_ros2_messages
+
+from vital import bags
+from vital import lab_messages as lm
+from vital import messages as msg
+from vital import topics as t
+
+V9_FIELDS = {"version", "storage_identifier", "duration", "starting_time", "message_count",
+             "topics_with_message_count", "compression_format", "compression_mode", "relative_file_paths",
+             "files", "custom_data", "ros_distro"}
+
+
+def write_steps(writer, steps, first=0, tactile=True):
+    rng = np.random.default_rng(first)
+    for i in range(first, first + steps):
+        ns = 1_700_000_000_000_000_000 + i * 100_000_000
+        obs = {"joint_pos": np.zeros(7), "ee_pos": np.array([0.5, 0.0, 0.2]), "gripper_width": 0.08}
+        pairs = lm.state_messages(ns, obs) + lm.goal_messages(ns, [0.5, 0.0, 0.2, 0.04])
+        pairs += lm.camera_messages(ns, "top", rng.integers(0, 255, (24, 32, 3), dtype=np.uint8), np.eye(3), raw=False)
+        if tactile:
+            pairs += lm.tactile_messages(ns, rng.normal(size=(240, 320, 3)).astype(np.float32))
+        for topic, data in pairs:
+            writer.write(topic, ns, data)
+
+
+def test_round_trip_with_both_readers(tmp_path):
+    writer = bags.EpisodeWriter(bags.episode_dir(tmp_path, "usb_plug"),
+                                {"task": "usb_plug", "seed": 3, "operator": "scripted", "pad": "train"})
+    write_steps(writer, 12)
+    path = writer.close(success=True)
+    assert path == tmp_path / "usb_plug" / "episode_0000"
+    assert bags.episode_dir(tmp_path, "usb_plug").name == "episode_0001"
+    assert sorted(os.listdir(path)) == ["episode_0000.mcap", "metadata.yaml"]
+
+    meta = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert set(meta) == V9_FIELDS and meta["version"] == 9 and meta["storage_identifier"] == "mcap"
+    assert meta["custom_data"] == {"task": "usb_plug", "seed": "3", "operator": "scripted", "pad": "train",
+                                   "success": "True"}
+    assert meta["ros_distro"] == "jazzy" and meta["duration"]["nanoseconds"] == 11 * 100_000_000
+    counts = {x["topic_metadata"]["name"]: x["message_count"] for x in meta["topics_with_message_count"]}
+    assert counts[t.TACTILE_STRAIN] == 12 and counts[t.camera_compressed("top")] == 12
+    for x in meta["topics_with_message_count"]:
+        assert x["topic_metadata"]["type_description_hash"].startswith("RIHS01_")
+        assert x["topic_metadata"]["offered_qos_profiles"][0]["reliability"] == "reliable"
+
+    tactile = [m for topic, _, m in bags.read_messages(path, [t.TACTILE_STRAIN])]
+    assert msg.image_to_array(tactile[0]).shape == (240, 320, 3)
+    decoded = list(read_ros2_messages(str(path / "episode_0000.mcap")))
+    assert len(decoded) == meta["message_count"]
+    jpeg = next(d.ros_msg for d in decoded if d.channel.topic == t.camera_compressed("top"))
+    assert jpeg.format.startswith("rgb8; jpeg")
+    with open(path / "episode_0000.mcap", "rb") as f:
+        from mcap.reader import make_reader
+
+        summary = make_reader(f).get_summary()
+    assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
+    assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
+    assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
+
+
+def test_tactile_map_is_stored_losslessly(tmp_path):
+    tactile = np.random.default_rng(1).normal(size=(240, 320, 3)).astype(np.float32)
+    writer = bags.EpisodeWriter(tmp_path / "episode_0000", {"task": "usb_plug"})
+    for topic, data in lm.tactile_messages(5, tactile):
+        writer.write(topic, 5, data)
+    writer.close()
+    (_, _, stored), = bags.read_messages(tmp_path / "episode_0000")
+    assert stored.encoding == "32FC3" and np.array_equal(msg.image_to_array(stored), tactile)
+
+
+WRITER_SCRIPT = textwrap.dedent("""
+    import sys, time
+    from pathlib import Path
+    sys.path.insert(0, {tests!r})
+    from test_bags import write_steps
+    from vital import bags
+    writer = bags.EpisodeWriter(Path({path!r}), {{"task": "usb_plug", "seed": 9}})
+    write_steps(writer, 35, tactile=False)
+    print("written", flush=True)
+    time.sleep(60)
+""")
+
+
+def test_kill_9_mid_episode_is_detected_and_recovered(tmp_path):
+    finished = bags.EpisodeWriter(tmp_path / "usb_plug" / "episode_0000", {"task": "usb_plug"})
+    write_steps(finished, 5, tactile=False)
+    finished.close(success=False)
+    cut = tmp_path / "usb_plug" / "episode_0001"
+    script = WRITER_SCRIPT.format(tests=str(Path(__file__).parent), path=str(cut))
+    writer = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    assert writer.stdout.readline().strip() == "written"
+    writer.send_signal(signal.SIGKILL)
+    writer.wait()
+
+    assert bags.scan(tmp_path) == {"finished": [tmp_path / "usb_plug" / "episode_0000"], "unfinished": [cut]}
+    with pytest.raises(bags.IncompleteEpisode, match="episode_0001 has no metadata.yaml"):
+        list(bags.read_messages(cut))
+    bags.recover(cut)
+    meta = bags.read_metadata(cut)
+    assert meta["custom_data"] == {"task": "usb_plug", "seed": "9", "success": "unknown", "recovered": "true"}
+    # chunks end every second of recorded time: of 3.5 s only the open last chunk is lost
+    assert 30 * 7 <= meta["message_count"] < 35 * 7  # 7 messages a step
+    assert bags.read_metadata(tmp_path / "usb_plug" / "episode_0000")["message_count"] == 5 * 7
+    assert bags.scan(tmp_path)["unfinished"] == []
+
+
+@pytest.fixture
+def tiny_disk(tmp_path):
+    """A 3 MiB tmpfs (needs root, as here and in CI)."""
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mount)], capture_output=True, text=True)
+    if done.returncode:
+        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.strip()}")
+    yield mount
+    subprocess.run(["umount", str(mount)], check=True)
+
+
+def test_full_disk_ends_the_episode_and_keeps_finished_ones(tiny_disk):
+    first = bags.EpisodeWriter(tiny_disk / "usb_plug" / "episode_0000", {"task": "usb_plug"})
+    write_steps(first, 1)
+    first.close(success=True)
+    second = bags.EpisodeWriter(tiny_disk / "usb_plug" / "episode_0001", {"task": "usb_plug"})
+    with pytest.raises(OSError, match="No space left"):
+        write_steps(second, 30)
+        second.close()
+    second.abort()
+    assert bags.read_metadata(tiny_disk / "usb_plug" / "episode_0000")["message_count"] == 8
+    assert len(list(bags.read_messages(tiny_disk / "usb_plug" / "episode_0000"))) == 8
+    assert bags.scan(tiny_disk)["unfinished"] == [tiny_disk / "usb_plug" / "episode_0001"]
+
+
+def test_unknown_topic_is_named(tmp_path):
+    writer = bags.EpisodeWriter(tmp_path / "episode_0000", {})
+    with pytest.raises(ValueError, match="unknown topic '/nope'"):
+        writer.write("/nope", 0, b"")
+
+
+def test_collect_writes_the_same_layout(tmp_path):
+    from vital.collect import collect
+
+    results = collect("cube_stack", 1, tmp_path, first_seed=0, height=24, width=32, progress=False)
+    meta = bags.read_metadata(results[0]["path"])
+    assert meta["custom_data"]["operator"] == "scripted" and meta["custom_data"]["success"] in ("True", "False")
+    steps = int(meta["custom_data"]["steps"])
+    counts = {x["topic_metadata"]["name"]: x["message_count"] for x in meta["topics_with_message_count"]}
+    for topic in t.RECORDED_TOPICS:
+        assert counts[topic] == steps, topic
+    assert json.loads(json.dumps(meta))  # plain data

@@ -1,0 +1,66 @@
+"""`vital collect`: episode bags without DDS, stepping `Lab` in-process with the scripted operator.
+
+Messages are built by vital.lab_messages and written by vital.bags, as in the ROS graph; stamps
+advance 100 ms per step from the wall-clock time the episode started, so a bag made here looks like
+a 10 Hz recording (it is made faster than real time).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
+from sim_bridge import Lab, LabConfig
+from sim_bridge.cameras import intrinsics
+from sim_bridge.operators import make_operator
+
+from . import bags
+from . import lab_messages as lm
+
+STEP_NS = 100_000_000  # 10 Hz
+
+
+def record_episode(lab: Lab, path: Path, task: str, seed: int, pad: str = "train") -> dict:
+    """Run one scripted episode of (task, seed) and write it to the bag folder ``path``."""
+    obs = lab.reset(task, seed, pad=pad)
+    operator = make_operator(task, seed)
+    cfg = lab.config
+    k = {name: intrinsics(lab.model, name, cfg.height, cfg.width) for name in cfg.cameras}
+    writer = bags.EpisodeWriter(path, {"task": task, "seed": seed, "operator": "scripted", "pad": pad,
+                                       "source": "vital collect"})
+    start_ns = time.time_ns()
+    info = {"done": False, "success": False, "step": 0}
+    try:
+        while not info["done"]:
+            ns = start_ns + info["step"] * STEP_NS
+            goal = operator.act(lab.privileged_state())
+            pairs = lm.state_messages(ns, obs) + lm.goal_messages(ns, goal)
+            for name, rgb in obs["images"].items():
+                pairs += lm.camera_messages(ns, name, rgb, k[name], raw=False)
+            if obs["tactile"] is not None:
+                pairs += lm.tactile_messages(ns, obs["tactile"])
+            for topic, data in pairs:
+                writer.write(topic, ns, data)
+            obs, info = lab.step(goal)
+    except BaseException:
+        writer.discard()  # an interrupted collect leaves no half episode behind
+        raise
+    writer.close(success=info["success"], steps=info["step"], reason=info["reason"])
+    return {"path": str(path), "seed": seed, "steps": info["step"], "success": info["success"]}
+
+
+def collect(task: str, episodes: int, out: Path, first_seed: int = 0, pad: str = "train",
+            height: int = 240, width: int = 320, progress: bool = True) -> list[dict]:
+    """Record ``episodes`` scripted episodes with seeds first_seed, first_seed + 1, ... under out/<task>/."""
+    if episodes <= 0:
+        raise ValueError(f"--episodes must be positive, got {episodes}")
+    results = []
+    with Lab(LabConfig(height=height, width=width)) as lab:
+        bar = tqdm(range(episodes), desc=f"collect {task}", unit="episode", disable=not progress)
+        for i in bar:
+            result = record_episode(lab, bags.episode_dir(out, task), task, first_seed + i, pad)
+            results.append(result)
+            bar.set_postfix(success=f"{sum(r['success'] for r in results)}/{len(results)}")
+    return results

@@ -1,0 +1,146 @@
+"""numpy <-> ROS 2 messages, as CDR bytes (no rclpy here).
+
+Messages are built with the `rosbags` typestore for ROS 2 Jazzy and serialised to CDR. The same
+bytes go everywhere: nodes publish them (rclpy's ``Publisher.publish`` accepts serialised bytes),
+the recorder writes what it receives unchanged, and ``vital collect`` writes them straight to bags.
+"""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+from rosbags.typesys import Stores, get_typestore
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)  # pinned: Stores.LATEST is a newer distro
+JPEG_QUALITY = 90
+
+_T = TYPESTORE.types
+Header, Time = _T["std_msgs/msg/Header"], _T["builtin_interfaces/msg/Time"]
+
+
+def stamp(ns: int):
+    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+def stamp_ns(header) -> int:
+    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
+
+
+def header(ns: int, frame_id: str):
+    return Header(stamp=stamp(ns), frame_id=frame_id)
+
+
+def serialize(msg) -> bytes:
+    return bytes(TYPESTORE.serialize_cdr(msg, msg.__msgtype__))
+
+
+def deserialize(data: bytes, msgtype: str):
+    return TYPESTORE.deserialize_cdr(data, msgtype)
+
+
+# --- builders: numpy in, CDR bytes out ---------------------------------------------------------
+
+def joint_state(ns: int, names, positions, velocities=None, frame_id: str = "") -> bytes:
+    positions = np.asarray(positions, dtype=np.float64)
+    velocities = np.zeros(0) if velocities is None else np.asarray(velocities, dtype=np.float64)
+    return serialize(_T["sensor_msgs/msg/JointState"](
+        header=header(ns, frame_id), name=list(names), position=positions, velocity=velocities,
+        effort=np.zeros(0)))
+
+
+def pose_stamped(ns: int, frame_id: str, position, quaternion_xyzw=(1.0, 0.0, 0.0, 0.0)) -> bytes:
+    """A pose; the default orientation is the gripper pointing down (180 degrees about x)."""
+    x, y, z = (float(v) for v in position)
+    qx, qy, qz, qw = (float(v) for v in quaternion_xyzw)
+    return serialize(_T["geometry_msgs/msg/PoseStamped"](
+        header=header(ns, frame_id),
+        pose=_T["geometry_msgs/msg/Pose"](position=_T["geometry_msgs/msg/Point"](x=x, y=y, z=z),
+                                          orientation=_T["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw))))
+
+
+def float64(value: float) -> bytes:
+    return serialize(_T["std_msgs/msg/Float64"](data=float(value)))
+
+
+def string(text: str) -> bytes:
+    return serialize(_T["std_msgs/msg/String"](data=text))
+
+
+def json_string(obj) -> bytes:
+    return string(json.dumps(obj, default=_jsonable))
+
+
+def clock(ns: int) -> bytes:
+    return serialize(_T["rosgraph_msgs/msg/Clock"](clock=stamp(ns)))
+
+
+_ENCODINGS = {"rgb8": (np.uint8, 3), "mono8": (np.uint8, 1), "32FC3": (np.float32, 3), "32FC1": (np.float32, 1)}
+
+
+def image(ns: int, frame_id: str, array: np.ndarray, encoding: str) -> bytes:
+    """sensor_msgs/Image of an H x W (x C) array; rgb8 for uint8 RGB, 32FC3 for the tactile map."""
+    dtype, channels = _ENCODINGS[encoding]
+    array = np.ascontiguousarray(array)
+    if array.dtype != dtype or array.ndim not in (2, 3) or (array.shape[2] if array.ndim == 3 else 1) != channels:
+        raise ValueError(f"image encoding {encoding} needs an H x W x {channels} {np.dtype(dtype).name} array, "
+                         f"got {array.dtype} of shape {array.shape}")
+    height, width = array.shape[:2]
+    return serialize(_T["sensor_msgs/msg/Image"](
+        header=header(ns, frame_id), height=height, width=width, encoding=encoding, is_bigendian=0,
+        step=width * channels * array.itemsize, data=array.view(np.uint8).reshape(-1)))
+
+
+def compressed_image(ns: int, frame_id: str, rgb: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
+    """sensor_msgs/CompressedImage: JPEG of an RGB uint8 image (image_transport's ``format`` string)."""
+    ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise ValueError(f"JPEG encoding failed for an image of shape {rgb.shape}")
+    return serialize(_T["sensor_msgs/msg/CompressedImage"](
+        header=header(ns, frame_id), format="rgb8; jpeg compressed bgr8", data=jpeg.reshape(-1)))
+
+
+def camera_info(ns: int, frame_id: str, k: np.ndarray, height: int, width: int) -> bytes:
+    """CameraInfo as realsense2_camera publishes it: K, P = [K | 0], identity R, plumb_bob, no distortion."""
+    k = np.asarray(k, dtype=np.float64)
+    p = np.zeros((3, 4))
+    p[:, :3] = k
+    return serialize(_T["sensor_msgs/msg/CameraInfo"](
+        header=header(ns, frame_id), height=height, width=width, distortion_model="plumb_bob",
+        d=np.zeros(5), k=k.reshape(-1), r=np.eye(3).reshape(-1), p=p.reshape(-1), binning_x=0, binning_y=0,
+        roi=_T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)))
+
+
+# --- readers: message in, numpy out ------------------------------------------------------------
+
+def image_to_array(msg) -> np.ndarray:
+    """H x W x C array of a sensor_msgs/Image (a copy)."""
+    try:
+        dtype, channels = _ENCODINGS[msg.encoding]
+    except KeyError:
+        raise ValueError(f"image encoding {msg.encoding!r} not supported; supported: {', '.join(_ENCODINGS)}") from None
+    rows = np.asarray(msg.data, dtype=np.uint8).reshape(msg.height, msg.step)
+    row_bytes = msg.width * channels * np.dtype(dtype).itemsize
+    return rows[:, :row_bytes].copy().view(dtype).reshape(msg.height, msg.width, channels)
+
+
+def compressed_to_array(msg) -> np.ndarray:
+    """RGB uint8 array of a JPEG/PNG sensor_msgs/CompressedImage."""
+    bgr = cv2.imdecode(np.asarray(msg.data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise ValueError(f"compressed image ({msg.format!r}, {len(msg.data)} bytes) does not decode")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def pose_position(msg) -> np.ndarray:
+    p = msg.pose.position
+    return np.array([p.x, p.y, p.z])
+
+
+def _jsonable(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"cannot write {type(value).__name__} as JSON")

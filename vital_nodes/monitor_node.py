@@ -1,0 +1,64 @@
+"""monitor_node: listens to topics and writes what arrived, for tests and benchmarks.
+
+For each message on ``topics``: receive time, header stamp (when the type has one), size and, for
+poses, the position. After ``duration`` seconds (or on shutdown) it writes JSON to ``out`` and exits.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import rclpy
+from rclpy.node import Node
+
+from vital import messages as msg
+from vital import topics as t
+
+from .ros import raw_subscription, run
+
+
+class MonitorNode(Node):
+    def __init__(self) -> None:
+        super().__init__("monitor_node")
+        self.declare_parameter("topics", [t.JOINT_STATES])
+        self.declare_parameter("duration", 5.0)
+        self.declare_parameter("out", "monitor.json")
+        self.out = self.get_parameter("out").value
+        self.seen: dict[str, list] = {}
+        for topic in self.get_parameter("topics").value:
+            self.seen[topic] = []
+            raw_subscription(self, topic, lambda data, topic=topic: self._on_message(topic, data))
+        self.create_timer(self.get_parameter("duration").value, self._finish)
+
+    def _on_message(self, topic: str, data: bytes) -> None:
+        received = time.time_ns()
+        message = msg.deserialize(data, t.topic_type(topic))
+        entry = {"received_ns": received, "bytes": len(data)}
+        if hasattr(message, "header"):
+            entry["stamp_ns"] = msg.stamp_ns(message.header)
+        if hasattr(message, "pose"):
+            entry["position"] = msg.pose_position(message).tolist()
+        if hasattr(message, "height") and hasattr(message, "encoding"):
+            entry["shape"] = [message.height, message.width, message.encoding]
+        self.seen[topic].append(entry)
+
+    def _finish(self) -> None:
+        self.write()
+        raise SystemExit(0)
+
+    def write(self) -> None:
+        with open(self.out, "w") as f:
+            json.dump(self.seen, f)
+
+    def destroy_node(self) -> None:
+        self.write()
+        super().destroy_node()
+
+
+def main(args=None) -> int:
+    return run(MonitorNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,138 @@
+"""recorder_node: one rosbag2 bag per episode under <out>/<task>/episode_NNNN, written by vital.bags.
+
+Subscribes with raw=True and writes the CDR bytes it receives unchanged, stamped with the receive
+time (the node clock: /clock under use_sim_time). Start, stop and discard come from std_srvs/Trigger
+services (/recorder/start, /recorder/stop, /recorder/discard) or from the teleop buttons on
+/teleop/episode_event ("start", "success" / "failure" stop with that label, "discard"). Episode facts
+come from the sim's ground truth when it is there, else from the parameters. A write error (a full
+disk) ends the episode with an error; the finished episodes are separate files and stay intact.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from rclpy.node import Node
+from std_srvs.srv import Trigger
+
+from vital import bags
+from vital import messages as msg
+from vital import topics as t
+
+from .ros import now_ns, raw_publisher, raw_subscription, run
+
+
+class RecorderNode(Node):
+    def __init__(self) -> None:
+        super().__init__("recorder_node")
+        self.declare_parameter("out", "bags")
+        self.declare_parameter("task", "usb_plug")
+        self.declare_parameter("seed", 0)
+        self.declare_parameter("pad", "train")
+        self.declare_parameter("operator", "scripted")
+        self.declare_parameter("topics", list(t.RECORDED_TOPICS))
+        self.declare_parameter("episodes", 0)  # record at most this many (0: no limit)
+        p = lambda name: self.get_parameter(name).value  # noqa: E731
+        self.root = Path(p("out"))
+        self.facts = {"task": p("task"), "seed": p("seed"), "pad": p("pad"), "operator": p("operator")}
+        self.writer: bags.EpisodeWriter | None = None
+        self.finished = 0
+        self.max_episodes = p("episodes")
+        for topic in p("topics"):
+            t.topic_type(topic)  # ValueError naming an unknown topic
+            raw_subscription(self, topic, lambda data, topic=topic: self._on_message(topic, data))
+        raw_subscription(self, t.GROUND_TRUTH, self._on_truth)
+        raw_subscription(self, t.TELEOP_EVENTS, self._on_event)
+        self.status = raw_publisher(self, t.RECORDER_STATUS)
+        for name, handler in ((t.RECORDER_START, self.start), (t.RECORDER_STOP, self.stop),
+                              (t.RECORDER_DISCARD, self.discard)):
+            self.create_service(Trigger, name, lambda request, response, handler=handler: self._serve(handler, response))
+        self._publish_status("idle")
+
+    def _serve(self, handler, response):
+        response.success, response.message = handler()
+        return response
+
+    def start(self) -> tuple[bool, str]:
+        if self.writer is not None:
+            return False, f"already recording {self.writer.path}"
+        if self.max_episodes and self.finished >= self.max_episodes:
+            return False, f"{self.finished} episodes recorded, the most asked for"
+        path = bags.episode_dir(self.root, self.facts["task"])
+        self.writer = bags.EpisodeWriter(path, self.facts)
+        self.get_logger().info(f"recording {path}")
+        self._publish_status("recording")
+        return True, str(path)
+
+    def stop(self, success: str = "unknown") -> tuple[bool, str]:
+        if self.writer is None:
+            return False, "not recording"
+        writer, self.writer = self.writer, None
+        try:
+            writer.close(success=success)
+        except OSError as error:
+            return self._failed(writer, error)
+        self.finished += 1
+        self.get_logger().info(f"saved {writer.path}: {writer.message_count} messages, success {success}")
+        self._publish_status("idle", last=str(writer.path))
+        return True, str(writer.path)
+
+    def discard(self) -> tuple[bool, str]:
+        if self.writer is None:
+            return False, "not recording"
+        writer, self.writer = self.writer, None
+        writer.discard()
+        self.get_logger().info(f"discarded {writer.path}")
+        self._publish_status("idle")
+        return True, f"discarded {writer.path}"
+
+    def _failed(self, writer: bags.EpisodeWriter, error: OSError) -> tuple[bool, str]:
+        writer.abort()
+        message = f"episode {writer.path} ended by a write error ({error}); it stays unfinished"
+        self.get_logger().error(message)
+        self._publish_status("error", last=str(writer.path), error=str(error))
+        return False, message
+
+    def _on_message(self, topic: str, data: bytes) -> None:
+        if self.writer is None:
+            return
+        try:
+            self.writer.write(topic, now_ns(self), data)
+        except OSError as error:
+            writer, self.writer = self.writer, None
+            self._failed(writer, error)
+
+    def _on_truth(self, data: bytes) -> None:
+        truth = json.loads(msg.deserialize(data, t.TYPES[t.GROUND_TRUTH]).data)
+        if self.writer is None:  # facts of the episode about to be recorded
+            self.facts.update(task=truth["task"], seed=truth["seed"], pad=truth["pad"])
+
+    def _on_event(self, data: bytes) -> None:
+        event = msg.deserialize(data, t.TYPES[t.TELEOP_EVENTS]).data
+        if event == "start":
+            ok, text = self.start()
+        elif event in ("success", "failure"):
+            ok, text = self.stop(success=str(event == "success"))
+        elif event == "discard":
+            ok, text = self.discard()
+        else:
+            ok, text = False, f"unknown episode event {event!r}; valid: start, success, failure, discard"
+        if not ok:
+            self.get_logger().warning(f"{event}: {text}")
+
+    def _publish_status(self, state: str, **extra) -> None:
+        self.status.publish(msg.json_string({"state": state, "finished": self.finished, **extra}))
+
+    def destroy_node(self) -> None:
+        if self.writer is not None:  # shut down mid-episode: keep what was recorded
+            self.stop(success="unknown")
+        super().destroy_node()
+
+
+def main(args=None) -> int:
+    return run(RecorderNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,73 @@
+"""What every node shares: QoS and message classes from vital.topics, raw publishers, and main()."""
+
+from __future__ import annotations
+
+import importlib
+import signal
+import threading
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from vital import topics
+
+_RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
+_DURABILITY = {"volatile": DurabilityPolicy.VOLATILE, "transient_local": DurabilityPolicy.TRANSIENT_LOCAL}
+
+
+def qos(topic: str) -> QoSProfile:
+    spec = topics.QOS[topic]
+    return QoSProfile(reliability=_RELIABILITY[spec.reliability], durability=_DURABILITY[spec.durability],
+                      history=HistoryPolicy.KEEP_LAST, depth=spec.depth)
+
+
+def message_class(msgtype: str):
+    """The rclpy class of "pkg/msg/Name"."""
+    package, kind, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{package}.{kind}"), name)
+
+
+def raw_publisher(node: Node, topic: str):
+    """A publisher of ``topic``'s type that takes the CDR bytes built by vital.messages."""
+    return node.create_publisher(message_class(topics.topic_type(topic)), topic, qos(topic))
+
+
+def raw_subscription(node: Node, topic: str, callback):
+    """``callback(data: bytes)`` with each message's CDR bytes, unchanged."""
+    return node.create_subscription(message_class(topics.topic_type(topic)), topic, callback, qos(topic), raw=True)
+
+
+def now_ns(node: Node) -> int:
+    """The node's clock: wall time, or /clock with use_sim_time."""
+    return node.get_clock().now().nanoseconds
+
+
+def run(node_class, args=None) -> int:
+    """Init rclpy, build the node, spin until SIGINT / SIGTERM, shut down quietly.
+
+    The signals only ask the loop to stop, so a callback in progress (a bag chunk being written)
+    always completes before the node is destroyed. A ValueError while building the node (bad
+    parameters) is logged on one line and exits with 2.
+    """
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    node = None
+    try:
+        node = node_class()
+        while not stop.is_set():
+            rclpy.spin_once(node, timeout_sec=0.1)
+    except ValueError as error:
+        rclpy.logging.get_logger(node_class.__name__).fatal(str(error))
+        return 2
+    except ExternalShutdownException:
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()  # nodes that hold resources release them in destroy_node
+        rclpy.try_shutdown()
+    return 0

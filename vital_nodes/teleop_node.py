@@ -1,0 +1,101 @@
+"""teleop_node: VR-style teleoperation onto the franka_ros2-like goal topics.
+
+``operator``: scripted (default; fed the sim's ground truth, one goal per sim step), keyboard (in
+this terminal), or vr (a WebSocket server on ``vr_port``; protocol in vital.teleop). The clutch
+mapping turns controller motion into goals; the episode buttons go to /teleop/episode_event for the
+recorder. Keyboard and VR sample at ``rate_hz`` once the first EE pose has arrived.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import termios
+import tty
+
+from rclpy.node import Node
+
+from vital import lab_messages as lm
+from vital import messages as msg
+from vital import teleop
+from vital import topics as t
+
+from .ros import now_ns, raw_publisher, raw_subscription, run
+
+OPERATORS = ("scripted", "keyboard", "vr")
+
+
+class TeleopNode(Node):
+    def __init__(self) -> None:
+        super().__init__("teleop_node")
+        self.declare_parameter("operator", "scripted")
+        self.declare_parameter("rate_hz", 10.0)
+        self.declare_parameter("scale", 1.0)
+        self.declare_parameter("vr_host", "127.0.0.1")
+        self.declare_parameter("vr_port", 8765)
+        self.operator = self.get_parameter("operator").value
+        if self.operator not in OPERATORS:
+            raise ValueError(f"teleop_node: unknown operator {self.operator!r}; valid: {', '.join(OPERATORS)}")
+        self.scale = self.get_parameter("scale").value
+        self.out = {topic: raw_publisher(self, topic) for topic in (t.GOAL_POSE, t.GOAL_WIDTH, t.TELEOP_EVENTS)}
+        self.clutch: teleop.Clutch | None = None
+        self.terminal = None
+        if self.operator == "scripted":
+            self.source = teleop.ScriptedSource()
+            raw_subscription(self, t.GROUND_TRUTH, self._on_truth)
+        else:
+            if self.operator == "keyboard":
+                self.source = teleop.KeyboardSource()
+                if sys.stdin.isatty():  # keys without Enter; restored in destroy_node
+                    self.terminal = termios.tcgetattr(sys.stdin)
+                    tty.setcbreak(sys.stdin)
+                self.get_logger().info(teleop.KEY_HELP)
+            else:
+                self.source = teleop.VrSource(self.get_parameter("vr_host").value, self.get_parameter("vr_port").value)
+                self.get_logger().info(f"VR controller WebSocket on port {self.source.port}")
+            self.ee = None
+            raw_subscription(self, t.EE_POSE, self._on_ee_pose)
+            self.create_timer(1.0 / self.get_parameter("rate_hz").value, self._tick)
+
+    def _on_truth(self, data: bytes) -> None:
+        truth = json.loads(msg.deserialize(data, t.TYPES[t.GROUND_TRUTH]).data)
+        if self.clutch is None or truth["step"] == 0:
+            self.clutch = teleop.Clutch(truth["state"]["goal"], scale=1.0)
+        self._apply(self.source.sample(truth))
+
+    def _on_ee_pose(self, data: bytes) -> None:
+        self.ee = msg.pose_position(msg.deserialize(data, t.TYPES[t.EE_POSE]))
+
+    def _tick(self) -> None:
+        if self.ee is None:
+            return  # no robot yet: nothing to anchor the clutch to
+        if self.clutch is None:
+            self.clutch = teleop.Clutch([*self.ee, 0.08], scale=self.scale)
+        self._apply(self.source.sample())
+
+    def _apply(self, sample: teleop.ControllerSample) -> None:
+        engaged_before = self.clutch.anchor is not None
+        goal = self.clutch.update(sample)
+        if isinstance(self.source, teleop.VrSource):
+            self.source.goal, self.source.engaged = goal.tolist(), self.clutch.anchor is not None
+        if sample.clutch or engaged_before:
+            for topic, data in lm.goal_messages(now_ns(self), goal):
+                self.out[topic].publish(data)
+        for button in sample.buttons:
+            self.get_logger().info(f"episode event: {teleop.EVENTS[button]}")
+            self.out[t.TELEOP_EVENTS].publish(msg.string(teleop.EVENTS[button]))
+
+    def destroy_node(self) -> None:
+        if self.terminal is not None:
+            termios.tcsetattr(sys.stdin, termios.TCSADRAIN, self.terminal)
+        if isinstance(self.source, teleop.VrSource):
+            self.source.close()
+        super().destroy_node()
+
+
+def main(args=None) -> int:
+    return run(TeleopNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
