@@ -5,8 +5,8 @@ Operational-space law, evaluated at 1 kHz between ``mj_step1`` and ``mj_step2``:
     e      = [x_target - x,  rotvec(R_down R^T)]                       (6)
     Lambda = (J M^-1 J^T)^-1                                           (6 x 6)
     tau    = J^T Lambda (Kp e - Kd J qdot)
-           + (I - J^T Lambda J M^-1) (k_ns (q_rest - q) - d_ns qdot)     nullspace posture
-           + c(q, qdot)                                                 gravity + Coriolis
+           + (I - J^T Lambda J M^-1) (k_ns (q_rest - q) - d_ns qdot)    nullspace posture
+           + c(q, qdot)                                                gravity + Coriolis
 
 then clipped to the Panda's torque limits (the motors' ctrlrange).
 
@@ -87,6 +87,8 @@ class CartesianImpedance:
         self._jac = np.zeros((6, model.nv))
         self._jac_minv = np.zeros((6, model.nv))
         self._reg = 1e-6 * np.eye(6)  # keeps Lambda finite at singular poses
+        self._posture = np.zeros(model.nv)
+        self._wrench = np.zeros(6)
         self._quat = np.zeros(4)
         self._quat_err = np.zeros(4)
         self._error = np.zeros(6)
@@ -118,17 +120,18 @@ class CartesianImpedance:
         mujoco.mju_mulQuat(self._quat_err, GRIPPER_DOWN, self._quat)
         mujoco.mju_quat2Vel(self._error[3:], self._quat_err, 1.0)
 
-        task_mass = np.linalg.inv(jac_minv @ jac.T + self._reg)      # Lambda
-        wrench = task_mass @ (self.kp * self._error - self.kd * (jac @ qvel))
-        posture = np.zeros(m.nv)
+        posture = self._posture
         posture[:n] = g.nullspace_stiffness * (REST_POSTURE - d.qpos[:n]) - self.kd_null * qvel[:n]
-        # (I - J^T Lambda J M^-1) posture, without forming the projector
-        null_torque = posture - jac.T @ (task_mass @ (jac_minv @ posture))
-        tau = (jac.T @ wrench + null_torque + d.qfrc_bias)[:n]
+        # J^T Lambda F + (I - J^T Lambda J M^-1) posture  =  J^T Lambda (F - J M^-1 posture) + posture,
+        # with Lambda = (J M^-1 J^T)^-1 applied through a Cholesky factorisation
+        force = self.kp * self._error - self.kd * (jac @ qvel) - jac_minv @ posture
+        inv_task_mass = jac_minv @ jac.T + self._reg
+        mujoco.mju_cholFactor(inv_task_mass, 0.0)
+        mujoco.mju_cholSolve(self._wrench, inv_task_mass, force)
+        tau = (jac.T @ self._wrench + posture + d.qfrc_bias)[:n]
 
-        clipped = np.clip(tau, -self.torque_limit, self.torque_limit)
-        self.torque_saturated = bool(np.any(clipped != tau))
-        return clipped
+        self.torque_saturated = bool((np.abs(tau) > self.torque_limit).any())
+        return np.minimum(np.maximum(tau, -self.torque_limit), self.torque_limit)
 
     def apply(self) -> None:
         self.data.ctrl[self.actuators] = self.compute()

@@ -31,8 +31,9 @@
         <geom type="capsule" contype="0" conaffinity="0" group="2" material="panda_white" mass="0"/>
       </default>
       <default class="finger_pad">
+        <!-- collision bits 1 (props) and 2 (features that only the pads feel, e.g. grip ridges) -->
         <geom type="box" group="1" friction="1.2 0.01 0.001" solref="0.002 1" solimp="0.95 0.99 0.001"
-              condim="4" material="panda_dark" mass="0"/>
+              condim="4" material="panda_dark" mass="0" contype="3" conaffinity="3"/>
       </default>
     </default>
   </default>

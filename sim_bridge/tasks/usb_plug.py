@@ -92,8 +92,11 @@ def _holder_geoms() -> list[str]:
 
 def _plug_geoms() -> list[str]:
     shell_z = -(HOUSING[2] + SHELL[2])
+    # ridges touch only the finger pads (collision bit 2, see assets/panda.xml), which keeps
+    # contact counts and the physics cost down
     ridges = [box(None, (x, side * (HOUSING[1] + RIDGE[1]), HOUSING[2] - RIDGE[2]), RIDGE,
-                  (0.12, 0.12, 0.13, 1), mass=0, **PLASTIC) for x in RIDGE_X for side in (1, -1)]
+                  (0.12, 0.12, 0.13, 1), mass=0, contype=2, conaffinity=2, **PLASTIC)
+              for x in RIDGE_X for side in (1, -1)]
     return [
         box("plug_housing", (0, 0, 0), HOUSING, (0.08, 0.08, 0.09, 1), density=1200, **PLASTIC),
         *ridges,
