@@ -1,0 +1,111 @@
+"""Episode bags -> aligned arrays: alignment against the lab itself, cache, bad bags, splits, stats."""
+
+import shutil
+
+import numpy as np
+import pytest
+
+from sim_bridge import Lab, LabConfig
+from sim_bridge.operators import run_episode
+from vital import dataset
+from vital.dataset import (STD_FLOOR, Episode, Preprocessing, load_episode, load_episodes, normalisation_stats,
+                           sample_timesteps, split_episodes)
+
+SMALL = Preprocessing(image_size=(48, 64), tactile_size=(60, 80))
+
+
+def episode_dirs(root):
+    return sorted((root / "usb_plug").glob("episode_*"))
+
+
+def test_arrays_match_what_the_lab_did(small_bags, tmp_path):
+    episode = load_episode(episode_dirs(small_bags)[0], SMALL, tmp_path)
+    states, goals = [], []
+
+    def record(obs, goal, info):
+        goals.append(goal)
+
+    with Lab(LabConfig(height=48, width=64)) as lab:
+        first = lab.reset("usb_plug", 20)
+        states.append([*first["ee_pos"], first["gripper_width"]])
+        summary = run_episode(lab, "usb_plug", 20, on_step=lambda obs, goal, info: (
+            record(obs, goal, info), states.append([*obs["ee_pos"], obs["gripper_width"]])))
+    assert len(episode) == summary["steps"] == int(episode.facts["steps"])
+    np.testing.assert_allclose(episode.state, np.array(states[:-1]), atol=1e-6)  # obs before each goal
+    np.testing.assert_allclose(episode.goal, np.array(goals), atol=1e-6)
+    assert episode.images.shape == (len(episode), 6, 48, 64, 3) and episode.images.dtype == np.uint8
+    assert episode.tactile.shape == (len(episode), 60, 80, 3)
+    assert episode.facts["task"] == "usb_plug" and episode.facts["pad"] == "train"
+
+
+def test_second_read_decodes_nothing_and_a_changed_option_rebuilds(small_bags, tmp_path, monkeypatch):
+    path = episode_dirs(small_bags)[1]
+    first = load_episode(path, SMALL, tmp_path)
+    assert not first.from_cache
+
+    def no_decoding(*args):
+        raise AssertionError("decoded a bag that is in the cache")
+
+    monkeypatch.setattr(dataset, "decode_bag", no_decoding)
+    second = load_episode(path, SMALL, tmp_path)
+    assert second.from_cache
+    assert np.array_equal(first.images, second.images) and np.array_equal(first.goal, second.goal)
+    monkeypatch.undo()
+    lagged = load_episode(path, Preprocessing(image_size=(48, 64), tactile_size=(60, 80), tactile_lag=2), tmp_path)
+    assert not lagged.from_cache
+    assert np.array_equal(lagged.tactile[5:], first.tactile[3:-2]) and np.array_equal(lagged.tactile[:2], first.tactile[[0, 0]])
+
+
+def test_corrupt_and_unfinished_bags_are_skipped_and_named(small_bags, tmp_path, capsys):
+    root = tmp_path / "bags"
+    shutil.copytree(small_bags, root)
+    dirs = episode_dirs(root)
+    mcap = next(dirs[0].glob("*.mcap"))
+    mcap.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 3])  # truncated, metadata still there
+    (dirs[1] / "metadata.yaml").unlink()  # unfinished
+    episodes = load_episodes(root, SMALL, tmp_path / "cache")
+    assert [e.name for e in episodes] == [str(dirs[2])]
+    err = capsys.readouterr().err.splitlines()
+    assert any(line.startswith(f"skipping {dirs[0]}:") for line in err)
+    assert any(line.startswith(f"skipping {dirs[1]}: unfinished") for line in err)
+    assert len(err) == 2
+
+
+def fake_episode(length, name="e"):
+    return Episode(name=name, facts={}, images=np.zeros((length, 1, 2, 2, 3), np.uint8),
+                   tactile=np.zeros((length, 2, 2, 3), np.float16), state=np.zeros((length, 4), np.float32),
+                   goal=np.zeros((length, 4), np.float32))
+
+
+def test_split_is_by_episode_and_deterministic():
+    episodes = [fake_episode(10, f"e{i}") for i in range(100)]
+    train, val = split_episodes(episodes, 0.2, seed=3)
+    assert len(train) == 80 and len(val) == 20
+    assert not {e.name for e in train} & {e.name for e in val}
+    assert [e.name for e in split_episodes(episodes, 0.2, seed=3)[1]] == [e.name for e in val]
+    assert [e.name for e in split_episodes(episodes, 0.2, seed=4)[1]] != [e.name for e in val]
+
+
+def test_statistics_floor_the_std_of_constant_channels(small_bags, tmp_path):
+    stats = normalisation_stats([load_episode(episode_dirs(small_bags)[0], SMALL, tmp_path)])
+    assert all(s >= STD_FLOOR for part in stats.values() for s in part["std"])
+    constant = normalisation_stats([fake_episode(20)])
+    assert constant["state"]["std"] == [pytest.approx(STD_FLOOR)] * 4
+
+
+def test_timestep_sampling_respects_dt_min():
+    rng = np.random.default_rng(0)
+    for length in (61, 80, 200):
+        for _ in range(200):
+            steps = sample_timesteps(length, 7, 10, rng)
+            assert len(steps) == 7 and steps.min() >= 0 and steps.max() < length
+            assert np.all(np.diff(steps) >= 10)
+    with pytest.raises(ValueError, match="episode_0042 has 60 steps: 7 samples at least 10 apart need 61"):
+        sample_timesteps(60, 7, 10, rng, name="episode_0042")
+
+
+def test_bad_preprocessing_is_named():
+    with pytest.raises(ValueError, match="Preprocessing.cameras"):
+        Preprocessing(cameras=("wrist", "ceiling"))
+    with pytest.raises(ValueError, match="tactile_lag"):
+        Preprocessing(tactile_lag=-1)

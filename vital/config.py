@@ -1,0 +1,65 @@
+"""Profiles and command-line overrides shared by every training stage.
+
+Each stage has a config dataclass and a ``PROFILES`` dict {"paper": ..., "cpu": ...}. Any field can
+be overridden as ``key=value`` (``--set lr_encoder=3e-5 --set cameras=wrist,front``); values are
+parsed by the field's type and the dataclass validates them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import typing
+
+
+def with_overrides(config, overrides: list[str] | None):
+    """A copy of dataclass ``config`` with ``key=value`` overrides applied."""
+    if not overrides:
+        return config
+    fields = {f.name: f for f in dataclasses.fields(config)}
+    hints = typing.get_type_hints(type(config))
+    changes = {}
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        key = key.strip().replace("-", "_")
+        if not sep or key not in fields:
+            raise ValueError(f"override {item!r}: expected key=value with key one of {', '.join(fields)}")
+        changes[key] = _parse(text.strip(), hints[key], key)
+    return dataclasses.replace(config, **changes)
+
+
+def _parse(text: str, hint, key: str):
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin is typing.Union or origin is getattr(__import__("types"), "UnionType", None):
+        if text.lower() in ("none", "null", ""):
+            return None
+        return _parse(text, next(a for a in args if a is not type(None)), key)
+    try:
+        if hint is bool:
+            if text.lower() not in ("true", "false", "1", "0", "yes", "no"):
+                raise ValueError(text)
+            return text.lower() in ("true", "1", "yes")
+        if hint in (int, float, str):
+            return hint(text)
+        if origin is tuple:
+            items = [s for s in text.replace("x", ",").split(",") if s] if args and args[0] is int else \
+                [s for s in text.split(",") if s]
+            element = args[0] if args else str
+            return tuple(element(s) for s in items)
+    except ValueError:
+        raise ValueError(f"override {key}={text!r}: not a valid {getattr(hint, '__name__', hint)}") from None
+    raise ValueError(f"override {key}: fields of type {hint} cannot be set from the command line")
+
+
+def to_json(config) -> str:
+    return json.dumps(dataclasses.asdict(config), sort_keys=True)
+
+
+def from_json(cls, text: str):
+    """Rebuild a config dataclass from ``to_json`` output (lists become tuples again)."""
+    values = json.loads(text)
+    hints = typing.get_type_hints(cls)
+    for key, value in values.items():
+        if isinstance(value, list) and typing.get_origin(hints.get(key)) is tuple:
+            values[key] = tuple(value)
+    return cls(**values)

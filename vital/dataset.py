@@ -1,0 +1,275 @@
+"""Episode bags -> aligned 10 Hz arrays, cached; train/validation split; normalisation statistics.
+
+    episodes = load_episodes("bags/usb_plug", Preprocessing(image_size=(48, 64)))
+    train, val = split_episodes(episodes, val_fraction=0.2, seed=0)
+
+Alignment: the EE pose stream (one message per sim step) is the clock. Sensors (cameras, GelSight,
+gripper) are matched by header stamp: the latest frame stamped at or before the step. The goal of
+step i is the latest goal sent before step i + 1 (so an operator answering a little after the step
+still counts for it; with no new goal the previous one holds).
+
+Decoding (JPEG, resizing) happens once per bag and preprocessing: the arrays are cached as .npy
+files under a key of the bag's bytes and the preprocessing options, and memory-mapped afterwards.
+A bag that cannot be read is skipped with one line on stderr naming it and the reason.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import sys
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from . import bags
+from . import messages as msg
+from . import topics as t
+from .features import CAMERA_NAMES
+
+CACHE_VERSION = 1
+STD_FLOOR = 1e-3  # no channel is ever divided by less (constant channels, e.g. an unused gripper)
+SENSOR_TOLERANCE_NS = 1_000_000
+
+
+@dataclass(frozen=True)
+class Preprocessing:
+    """What decoding produces. Part of the cache key.
+
+    Attributes:
+        cameras: camera names, a subset of CAMERA_NAMES, in the order stacked.
+        image_size: (height, width) the camera images are resized to (INTER_AREA).
+        tactile_size: (height, width) the GelSight map is resized to.
+        tactile_lag: steps the tactile stream is delayed by (the authors' pipeline: 2; default 0).
+    """
+
+    cameras: tuple[str, ...] = CAMERA_NAMES
+    image_size: tuple[int, int] = (240, 320)
+    tactile_size: tuple[int, int] = (240, 320)
+    tactile_lag: int = 0
+
+    def __post_init__(self) -> None:
+        unknown = set(self.cameras) - set(CAMERA_NAMES)
+        if unknown or not self.cameras:
+            raise ValueError(f"Preprocessing.cameras must be a non-empty subset of {CAMERA_NAMES}, got {self.cameras}")
+        for name in ("image_size", "tactile_size"):
+            size = getattr(self, name)
+            if len(size) != 2 or min(size) <= 0:
+                raise ValueError(f"Preprocessing.{name} must be (height, width) > 0, got {size}")
+        if self.tactile_lag < 0:
+            raise ValueError(f"Preprocessing.tactile_lag must be >= 0, got {self.tactile_lag}")
+
+    def key(self) -> str:
+        return json.dumps({"version": CACHE_VERSION, **asdict(self)}, sort_keys=True)
+
+
+@dataclass
+class Episode:
+    """One demonstration as aligned arrays (memory-mapped from the cache)."""
+
+    name: str
+    facts: dict
+    images: np.ndarray    # (T, cameras, H, W, 3) uint8
+    tactile: np.ndarray   # (T, Ht, Wt, 3) float16
+    state: np.ndarray     # (T, 4) float32: EE x, y, z, gripper width
+    goal: np.ndarray      # (T, 4) float32: goal x, y, z, width
+    from_cache: bool = field(default=False, compare=False)
+
+    def __len__(self) -> int:
+        return len(self.state)
+
+
+class BagError(Exception):
+    """A bag whose contents cannot become an episode."""
+
+
+# --- decoding ------------------------------------------------------------------------------------
+
+def decode_bag(path: Path, prep: Preprocessing) -> dict[str, np.ndarray]:
+    """Read and align one finished episode bag (no cache)."""
+    wanted = {t.EE_POSE, t.GRIPPER_STATES, t.GOAL_POSE, t.GOAL_WIDTH, t.TACTILE_STRAIN,
+              *(t.camera_compressed(c) for c in prep.cameras)}
+    streams: dict[str, list] = {topic: [] for topic in wanted}
+    for topic, log_ns, message in bags.read_messages(path, wanted):
+        streams[topic].append((log_ns, message))
+    for topic in (t.EE_POSE, t.GRIPPER_STATES, t.TACTILE_STRAIN, *(t.camera_compressed(c) for c in prep.cameras)):
+        if not streams[topic]:
+            raise BagError(f"no messages on {topic}")
+
+    steps = np.array([msg.stamp_ns(m.header) for _, m in streams[t.EE_POSE]])
+    if np.any(np.diff(steps) <= 0):
+        order = np.argsort(steps, kind="stable")
+        steps, streams[t.EE_POSE] = steps[order], [streams[t.EE_POSE][i] for i in order]
+    length = len(steps)
+    position = np.array([msg.pose_position(m) for _, m in streams[t.EE_POSE]])
+
+    def at_steps(topic: str) -> list:
+        """The topic's latest message stamped at or before each step."""
+        stamps = np.array([msg.stamp_ns(m.header) for _, m in streams[topic]])
+        order = np.argsort(stamps, kind="stable")
+        index = np.searchsorted(stamps[order], steps + SENSOR_TOLERANCE_NS, side="right") - 1
+        if index[0] < 0:
+            raise BagError(f"{topic} has no message at or before the first step")
+        return [streams[topic][order[i]][1] for i in index]
+
+    width = np.array([float(np.sum(m.position)) for m in at_steps(t.GRIPPER_STATES)])
+    state = np.concatenate([position, width[:, None]], axis=1).astype(np.float32)
+
+    h, w = prep.image_size
+    images = np.empty((length, len(prep.cameras), h, w, 3), np.uint8)
+    for c, camera in enumerate(prep.cameras):
+        for i, message in enumerate(at_steps(t.camera_compressed(camera))):
+            rgb = msg.compressed_to_array(message)
+            images[i, c] = rgb if rgb.shape[:2] == (h, w) else cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
+
+    th, tw = prep.tactile_size
+    tactile = np.empty((length, th, tw, 3), np.float16)
+    for i, message in enumerate(at_steps(t.TACTILE_STRAIN)):
+        frame = msg.image_to_array(message)
+        if frame.shape[:2] != (th, tw):
+            frame = cv2.resize(frame, (tw, th), interpolation=cv2.INTER_AREA)
+        tactile[i] = frame
+    if prep.tactile_lag:
+        tactile = tactile[np.maximum(np.arange(length) - prep.tactile_lag, 0)]
+
+    return {"images": images, "tactile": tactile, "state": state, "goal": _goals(streams, steps, state)}
+
+
+def _goals(streams: dict, steps: np.ndarray, state: np.ndarray) -> np.ndarray:
+    """Goal of each step: the latest goal pose sent before the next step, with its width."""
+    poses = streams[t.GOAL_POSE]
+    widths = streams[t.GOAL_WIDTH]
+    goal = state.copy()  # before any goal arrives the arm holds where it is
+    if not poses:
+        return goal
+    pose_stamps = np.array([msg.stamp_ns(m.header) for _, m in poses])
+    order = np.argsort(pose_stamps, kind="stable")
+    pose_stamps = pose_stamps[order]
+    # a width goal has no header: pair it with the pose sent closest to it
+    width_log = np.array([log for log, _ in widths]) if widths else np.zeros(0)
+    next_step = np.append(steps[1:], np.iinfo(np.int64).max)
+    index = np.searchsorted(pose_stamps, next_step, side="left") - 1
+    for i, k in enumerate(index):
+        if k < 0:
+            continue
+        log_ns, pose = poses[order[k]]
+        goal[i, :3] = msg.pose_position(pose)
+        if len(width_log):
+            goal[i, 3] = widths[int(np.abs(width_log - log_ns).argmin())][1].data
+    return goal.astype(np.float32)
+
+
+# --- cache ---------------------------------------------------------------------------------------
+
+def default_cache_dir() -> Path:
+    return Path(os.environ.get("VITAL_CACHE", Path.home() / ".cache" / "vital")) / "episodes"
+
+
+def cache_key(path: Path, prep: Preprocessing) -> str:
+    digest = hashlib.blake2b(prep.key().encode(), digest_size=16)
+    for file in sorted(Path(path).iterdir()):
+        if file.suffix in (".mcap", ".yaml"):
+            with open(file, "rb") as f:
+                while chunk := f.read(1 << 22):
+                    digest.update(chunk)
+    return digest.hexdigest()
+
+
+ARRAYS = ("images", "tactile", "state", "goal")
+
+
+def load_episode(path: Path, prep: Preprocessing, cache_dir: Path | None = None) -> Episode:
+    """One episode, decoded on first use and memory-mapped from the cache afterwards."""
+    path = Path(path)
+    facts = bags.read_metadata(path).get("custom_data", {})
+    folder = (cache_dir or default_cache_dir()) / cache_key(path, prep)
+    from_cache = (folder / "done").is_file()
+    if not from_cache:
+        arrays = decode_bag(path, prep)
+        tmp = folder.with_name(folder.name + f".tmp{os.getpid()}")
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        for name in ARRAYS:
+            np.save(tmp / f"{name}.npy", arrays[name])
+        (tmp / "done").write_text(json.dumps({"bag": str(path), "preprocessing": json.loads(prep.key())}))
+        if folder.exists():
+            shutil.rmtree(folder)
+        tmp.rename(folder)
+    arrays = {name: np.load(folder / f"{name}.npy", mmap_mode="r") for name in ARRAYS}
+    return Episode(name=str(path), facts=facts, from_cache=from_cache, **arrays)
+
+
+def load_episodes(root: Path, prep: Preprocessing, cache_dir: Path | None = None,
+                  min_length: int = 1) -> list[Episode]:
+    """Every finished episode bag under ``root`` (sorted by path). Bags that cannot be read, and
+    unfinished ones, are skipped with one line each on stderr."""
+    found = bags.scan(Path(root))
+    for path in found["unfinished"]:
+        print(f"skipping {path}: unfinished bag (no metadata.yaml; `vital bags --recover` may salvage it)",
+              file=sys.stderr)
+    episodes = []
+    for path in found["finished"]:
+        try:
+            episode = load_episode(path, prep, cache_dir)
+        except Exception as error:  # noqa: BLE001 - any unreadable bag is skipped, named, and the rest load
+            print(f"skipping {path}: {type(error).__name__}: {error}".splitlines()[0], file=sys.stderr)
+            continue
+        if len(episode) < min_length:
+            print(f"skipping {path}: {len(episode)} steps, fewer than the {min_length} needed", file=sys.stderr)
+            continue
+        episodes.append(episode)
+    if not episodes:
+        raise ValueError(f"no usable episode bags under {root}")
+    return episodes
+
+
+# --- splits and statistics -----------------------------------------------------------------------
+
+def split_episodes(episodes: list[Episode], val_fraction: float = 0.2, seed: int = 0):
+    """(train, validation) by episode, deterministic in ``seed``; at least one of each when possible."""
+    if not 0.0 <= val_fraction < 1.0:
+        raise ValueError(f"val_fraction must be in [0, 1), got {val_fraction}")
+    order = np.random.default_rng(seed).permutation(len(episodes))
+    n_val = int(round(val_fraction * len(episodes)))
+    if val_fraction > 0 and len(episodes) >= 2:
+        n_val = min(max(n_val, 1), len(episodes) - 1)
+    val = sorted(order[:n_val].tolist())
+    train = sorted(order[n_val:].tolist())
+    return [episodes[i] for i in train], [episodes[i] for i in val]
+
+
+def normalisation_stats(episodes: list[Episode], max_frames: int = 2000, seed: int = 0) -> dict[str, dict]:
+    """Per-channel mean and std (floored at STD_FLOOR) of images (0..1), tactile, state and goal."""
+    rng = np.random.default_rng(seed)
+    frames = [(e, i) for e in episodes for i in range(len(e))]
+    picks = [frames[k] for k in rng.choice(len(frames), min(max_frames, len(frames)), replace=False)]
+    images = np.stack([e.images[i] for e, i in picks]).astype(np.float32) / 255.0
+    tactile = np.stack([e.tactile[i] for e, i in picks]).astype(np.float32)
+    state = np.concatenate([e.state for e in episodes])
+    goal = np.concatenate([e.goal for e in episodes])
+
+    def stats(array, axes):
+        return {"mean": array.mean(axis=axes).astype(np.float32).tolist(),
+                "std": np.maximum(array.std(axis=axes), STD_FLOOR).astype(np.float32).tolist()}
+
+    return {"image": stats(images, (0, 1, 2, 3)), "tactile": stats(tactile, (0, 1, 2)),
+            "state": stats(state, 0), "goal": stats(goal, 0)}
+
+
+def sample_timesteps(length: int, n: int, dt_min: int, rng: np.random.Generator, name: str = "episode") -> np.ndarray:
+    """``n`` random sorted timesteps of an episode of ``length`` steps, each pair at least
+    ``dt_min`` apart; ValueError naming the episode if it is too short for that."""
+    span = length - (n - 1) * dt_min
+    if n < 1 or dt_min < 0:
+        raise ValueError(f"need n >= 1 and dt_min >= 0, got n={n}, dt_min={dt_min}")
+    if span < 1:
+        raise ValueError(f"{name} has {length} steps: {n} samples at least {dt_min} apart need "
+                         f"{(n - 1) * dt_min + 1}")
+    # n values in [0, span) sorted with repetition, then spread by dt_min: gaps >= dt_min
+    base = np.sort(rng.integers(0, span, n))
+    return base + dt_min * np.arange(n)
+
