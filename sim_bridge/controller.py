@@ -31,20 +31,23 @@ class ImpedanceGains:
     """Gains of the Cartesian impedance law.
 
     franka_ros2's cartesian_impedance_example_controller uses 150 N/m, 10 Nm/rad and nullspace 20
-    with damping 2 sqrt(k) on the real arm, whose joint friction is compensated by the torque-
-    controlled drives. Here the identified joint friction (up to 0.36 Nm) stays in the model, and
-    with a unit-mass (Lambda-weighted) law 150 N/m would leave ~2 mm steady-state error under it, so
-    the defaults are stiffer. Critical damping (ratio 1) gives no overshoot on a step.
+    with damping 2 sqrt(k) in tau = J^T (K e - D v): a spring on the arm's real (~3 kg) end-point
+    mass. This law is Lambda-weighted, so its stiffness is per unit of that mass: 400 /s^2 here is
+    about 1200 N/m on the Panda, a time constant of ~50 ms. That is stiffer than franka_ros2's
+    example because the identified joint friction (up to 0.36 Nm) stays in the model and 150 N/m
+    would leave several mm of steady-state error; it stays soft enough that a goal that jumps every
+    100 ms (a noisy policy) is smoothed, and that the hand yields to contact. Critical damping
+    (ratio 1) gives no overshoot on a step.
 
     Attributes:
-        translational_stiffness: N/m (franka_ros2: 150).
-        rotational_stiffness: Nm/rad (franka_ros2: 10).
+        translational_stiffness: 1/s^2, i.e. N/m per kg of task-space mass (franka_ros2: 150 N/m).
+        rotational_stiffness: 1/s^2 per unit rotational inertia (franka_ros2: 10 Nm/rad).
         nullspace_stiffness: Nm/rad per joint, toward REST_POSTURE (franka_ros2: 20).
         damping_ratio: dimensionless; Kd = 2 ratio sqrt(Kp) for the unit-mass task dynamics.
         max_target_step: m per 1 ms tick that the internal target may move (0.5 mm = 0.5 m/s).
     """
 
-    translational_stiffness: float = 2000.0
+    translational_stiffness: float = 400.0
     rotational_stiffness: float = 200.0
     nullspace_stiffness: float = 10.0
     damping_ratio: float = 1.0

@@ -137,7 +137,8 @@ class UsbPlugOperator(ScriptedOperator):
             lateral = port[:2] - tip[:2]
             target = self.goal + np.array([*(0.6 * lateral), 0.0])
             target[2] = above[2] + 0.003
-            if np.linalg.norm(lateral) < 0.0004 and abs(tip[2] - port[2] - 0.003) < 0.0015:
+            aligned = np.linalg.norm(lateral) < 0.0004 and abs(tip[2] - port[2] - 0.003) < 0.0015
+            if aligned or self.phase_steps > 15:  # a shaky hand tries anyway
                 self.enter("insert")
             return target, 0.0, 0.2
         if self.phase == "insert":

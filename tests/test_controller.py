@@ -108,7 +108,9 @@ def test_lab_clamps_goals_to_workspace_and_reports_it():
         for _ in range(30):
             _, info = lab.step([2.0, -3.0, 0.2, 0.5])
         ee = lab.observe()["ee_pos"]
-        assert np.all(ee >= np.array(low) - 0.005) and np.all(ee <= np.array(high) + 0.005)
+        # the arm settles at the clamped goal (the workspace corner is near the Panda's reach)
+        assert np.linalg.norm(ee - info["goal"][:3]) < 0.01
+        assert np.all(ee >= np.array(low) - 0.01) and np.all(ee <= np.array(high) + 0.01)
 
 
 def test_gains_reject_bad_values():

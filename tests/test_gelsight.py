@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from sim_bridge import Lab, LabConfig
-from sim_bridge.controller import CartesianImpedance
+from sim_bridge.controller import CartesianImpedance, ImpedanceGains
 from sim_bridge.gelsight import (HEIGHT, MARKER_COLS, MARKER_ROWS, PADS, WIDTH, GelPad, GelSight,
                                  lab_preview, make_pad, tent_weights)
 from sim_bridge.operators import make_operator
@@ -30,7 +30,8 @@ class Probe:
         self.data = mujoco.MjData(self.model)
         mujoco.mj_resetDataKeyframe(self.model, self.data, self.model.key("home").id)
         mujoco.mj_forward(self.model, self.data)
-        self.controller = CartesianImpedance(self.model, self.data)
+        # a stiff rig, so that commanded presses become forces of several newtons
+        self.controller = CartesianImpedance(self.model, self.data, ImpedanceGains(translational_stiffness=2000.0))
         self.controller.reset()
         self.data.ctrl[self.model.actuator("gripper").id] = 0.08
         self.sensor = GelSight(self.model)

@@ -1,12 +1,15 @@
 """USB plugging: pull a USB-A plug from its holder and insert it into the last port of a hub.
 
 Holder and hub stand at fixed positions, as in the paper. What makes the task need feedback:
-- the port fits the plug's 12 x 4.5 mm shell with 0.3 mm total clearance; a 0.5 mm rounded rim
-  (the port's metal shell) and the arm's compliance guide in a plug that arrives within about a
-  millimetre, anything further off lands on the rim or the hub face and jams;
+- the port fits the plug's 12 x 4.5 mm shell with 0.3 mm total clearance; a 1.2 mm rounded rim
+  (the lead-in of the port's metal shell) and the arm's compliance guide in a plug that arrives
+  within about 1.5 mm, anything further off lands on the rim or the hub face and jams;
 - as the plug leaves the holder it slips in the fingers by an amount drawn per episode (up to
-  3 mm sideways and 3 mm along its axis), so where the hand must go depends on where the plug
+  5 mm sideways and 3 mm along its axis), so where the hand must go depends on where the plug
   sits in it, which only the wrist camera and the finger's tactile sensor can tell.
+Measured with the scripted operators (`vital bench operators`, docs/benchmarks.md): with feedback
+the task succeeds under the paper's 2.5 mm goal noise; without feedback after the grasp about half
+the episodes fail.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ RIDGE = np.array([0.0005, 0.00015, 0.008])
 CLEARANCE = 0.0003                             # port opening minus shell, total (m)
 PORT = SHELL[:2] + CLEARANCE / 2               # half sizes of the port opening
 PORT_DEPTH = 0.012
-RIM = 0.0005                                   # radius of the rounded rim around the target port
+RIM = 0.0012                                   # radius of the rounded rim around the target port
 HUB_POS = np.array([0.56, -0.10])
 HUB = np.array([0.045, 0.0175, 0.011])         # half sizes; hub top at z = 0.022
 HUB_TOP = 2 * HUB[2]
@@ -39,7 +42,7 @@ SLOT = SHELL[:2] + 0.0005                      # holder slot: 1 mm clearance, lo
 SLOT_DEPTH = 0.010
 TIP_BELOW_CENTRE = HOUSING[2] + 2 * SHELL[2]   # plug tip below the housing centre (plug body origin)
 SUCCESS_DEPTH = 0.7 * PORT_DEPTH               # shell this deep in the port counts as plugged in
-SLIP_X = 0.003                                 # in-hand slip drawn from U(-SLIP_X, SLIP_X) along x
+SLIP_X = 0.005                                 # in-hand slip drawn from U(-SLIP_X, SLIP_X) along x
 SLIP_Z = 0.003                                 # and U(-SLIP_Z, 0) along the plug axis (it slides down)
 
 PLASTIC = dict(friction="0.8 0.01 0.001")
