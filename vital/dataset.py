@@ -89,6 +89,14 @@ class BagError(Exception):
 
 # --- decoding ------------------------------------------------------------------------------------
 
+def fit(array: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """An image or tactile map resized to (height, width) by area averaging (unchanged if it fits).
+    Training data and live observations (policy_node, evaluation) both go through here."""
+    if array.shape[:2] == tuple(size):
+        return array
+    return cv2.resize(array, (size[1], size[0]), interpolation=cv2.INTER_AREA)
+
+
 def decode_bag(path: Path, prep: Preprocessing) -> dict[str, np.ndarray]:
     """Read and align one finished episode bag (no cache)."""
     wanted = {t.EE_POSE, t.GRIPPER_STATES, t.GOAL_POSE, t.GOAL_WIDTH, t.TACTILE_STRAIN,
@@ -119,20 +127,13 @@ def decode_bag(path: Path, prep: Preprocessing) -> dict[str, np.ndarray]:
     width = np.array([float(np.sum(m.position)) for m in at_steps(t.GRIPPER_STATES)])
     state = np.concatenate([position, width[:, None]], axis=1).astype(np.float32)
 
-    h, w = prep.image_size
-    images = np.empty((length, len(prep.cameras), h, w, 3), np.uint8)
+    images = np.empty((length, len(prep.cameras), *prep.image_size, 3), np.uint8)
     for c, camera in enumerate(prep.cameras):
         for i, message in enumerate(at_steps(t.camera_compressed(camera))):
-            rgb = msg.compressed_to_array(message)
-            images[i, c] = rgb if rgb.shape[:2] == (h, w) else cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
-
-    th, tw = prep.tactile_size
-    tactile = np.empty((length, th, tw, 3), np.float16)
+            images[i, c] = fit(msg.compressed_to_array(message), prep.image_size)
+    tactile = np.empty((length, *prep.tactile_size, 3), np.float16)
     for i, message in enumerate(at_steps(t.TACTILE_STRAIN)):
-        frame = msg.image_to_array(message)
-        if frame.shape[:2] != (th, tw):
-            frame = cv2.resize(frame, (tw, th), interpolation=cv2.INTER_AREA)
-        tactile[i] = frame
+        tactile[i] = fit(msg.image_to_array(message), prep.tactile_size)
     if prep.tactile_lag:
         tactile = tactile[np.maximum(np.arange(length) - prep.tactile_lag, 0)]
 
@@ -204,9 +205,10 @@ def load_episode(path: Path, prep: Preprocessing, cache_dir: Path | None = None)
 
 
 def load_episodes(root: Path, prep: Preprocessing, cache_dir: Path | None = None,
-                  min_length: int = 1) -> list[Episode]:
-    """Every finished episode bag under ``root`` (sorted by path). Bags that cannot be read, and
-    unfinished ones, are skipped with one line each on stderr."""
+                  min_length: int = 1, successful_only: bool = True) -> list[Episode]:
+    """Every finished episode bag under ``root`` (sorted by path). Bags that cannot be read,
+    unfinished ones and (with ``successful_only``) failed demonstrations are skipped with one line
+    each on stderr."""
     found = bags.scan(Path(root))
     for path in found["unfinished"]:
         print(f"skipping {path}: unfinished bag (no metadata.yaml; `vital bags --recover` may salvage it)",
@@ -217,6 +219,10 @@ def load_episodes(root: Path, prep: Preprocessing, cache_dir: Path | None = None
             episode = load_episode(path, prep, cache_dir)
         except Exception as error:  # noqa: BLE001 - any unreadable bag is skipped, named, and the rest load
             print(f"skipping {path}: {type(error).__name__}: {error}".splitlines()[0], file=sys.stderr)
+            continue
+        if successful_only and str(episode.facts.get("success", "true")).lower() == "false":
+            print(f"skipping {path}: the demonstration failed ({episode.facts.get('reason', 'no reason recorded')})",
+                  file=sys.stderr)
             continue
         if len(episode) < min_length:
             print(f"skipping {path}: {len(episode)} steps, fewer than the {min_length} needed", file=sys.stderr)

@@ -273,13 +273,13 @@ def _resumable(config_json: str) -> dict:
 
 
 @dataclass
-class _Distributed:
+class Distributed:
     rank: int = 0
     world: int = 1
     active: bool = False
 
     @classmethod
-    def from_environment(cls) -> _Distributed:
+    def from_environment(cls) -> Distributed:
         world = int(os.environ.get("WORLD_SIZE", "1"))
         if world <= 1:
             return cls()
@@ -298,7 +298,7 @@ class _Distributed:
 def pretrain(bags: Path, config: PretrainConfig, out: Path, cache_dir: Path | None = None,
              progress: bool = True, log=print) -> dict:
     """Run (or resume) pretraining; returns the metrics written to metrics.json."""
-    dist = _Distributed.from_environment()
+    dist = Distributed.from_environment()
     if config.episodes_per_step % dist.world:
         raise ValueError(f"episodes_per_step={config.episodes_per_step} must divide among {dist.world} processes")
     if config.threads:

@@ -1,0 +1,146 @@
+"""ACT and Diffusion Policy: shapes, a training step, checkpoints, ensembling, the noise schedule,
+overfitting real demonstrations and rolling out in the lab."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from diffusers import DDPMScheduler
+
+from sim_bridge import Lab, LabConfig
+from vital.dataset import load_episodes
+from vital.policies import MODALITIES, POLICIES
+from vital.policies.act.modeling_act import TemporalEnsembler
+from vital.policies.diffusion.modeling_diffusion import make_scheduler
+from vital.train import load_policy, make_config, policy_stats, preprocessing, save_policy, train, windows
+
+# small enough to train in seconds on a CPU
+TINY = {
+    "act": ["cameras=wrist,front", "image_size=32x48", "tactile_size=32x48", "hidden_dim=64", "feedforward_dim=128",
+            "encoder_layers=1", "decoder_layers=1", "heads=4", "horizon=10", "dropout=0.0", "threads=2"],
+    "diffusion": ["cameras=wrist,front", "image_size=32x48", "tactile_size=32x48", "down_dims=32,64",
+                  "step_embed_dim=32", "horizon=8", "n_action_steps=4", "warmup_steps=10", "threads=2"],
+}
+
+
+@pytest.fixture(scope="module")
+def episodes(small_bags, tmp_path_factory):
+    config = make_config("act", "cpu", "visuotactile", overrides=TINY["act"])
+    return load_episodes(small_bags, preprocessing(config), tmp_path_factory.mktemp("cache"))
+
+
+def build(name, modality, episodes, extra=()):
+    config = make_config(name, "cpu", modality, overrides=TINY[name] + list(extra))
+    return POLICIES[name](config, policy_stats(episodes, config.horizon)), config
+
+
+@pytest.mark.parametrize("name", list(POLICIES))
+@pytest.mark.parametrize("modality", MODALITIES)
+def test_shapes_and_one_training_step(name, modality, episodes):
+    torch.manual_seed(0)
+    policy, config = build(name, modality, episodes)
+    assert hasattr(policy, "tactile_encoder") == config.uses_tactile
+    assert bool(policy.vision_encoders()) == config.uses_vision
+    batch = windows(episodes, [(0, 0), (1, 30), (2, len(episodes[2]) - 2)], config)
+    assert batch["action_is_pad"][2].sum() == config.horizon - 2
+    loss, info = policy(batch)
+    assert loss.ndim == 0 and torch.isfinite(loss)
+    before = [p.detach().clone() for p in policy.parameters()]
+    optimiser = torch.optim.AdamW(policy.optim_groups())
+    loss.backward()
+    optimiser.step()
+    assert any(not torch.equal(a, b) for a, b in zip(before, policy.parameters()))
+    policy.eval()
+    chunk = policy.predict_chunk(batch)
+    assert chunk.shape == (3, config.horizon, 4) and torch.isfinite(chunk).all()
+
+
+@pytest.mark.parametrize("name", list(POLICIES))
+def test_checkpoint_round_trip_and_modality_check(name, episodes, tmp_path):
+    policy, config = build(name, "visuotactile", episodes)
+    policy.eval()
+    path = tmp_path / "policy.pt"
+    save_policy(path, policy, {"note": "test"})
+    loaded = load_policy(path, modality="visuotactile")  # torch.load(weights_only=True) inside
+    batch = windows(episodes, [(0, 5)], config)
+    torch.manual_seed(1)
+    a = policy.predict_chunk(batch)
+    torch.manual_seed(1)
+    b = loaded.predict_chunk(batch)
+    assert torch.allclose(a, b)
+    with pytest.raises(ValueError, match="visuotactile .* cannot run as vision"):
+        load_policy(path, modality="vision")
+    with pytest.raises(ValueError, match="not a policy checkpoint"):
+        torch.save({"weights": {}}, tmp_path / "other.pt")
+        load_policy(tmp_path / "other.pt")
+
+
+def test_ensembling_weights_and_order_by_hand():
+    horizon, k = 3, 0.25
+    chunks = [np.full((horizon, 1), float(v)) for v in (1.0, 2.0, 4.0)]
+    newest = TemporalEnsembler(horizon, k, "newest")
+    oldest = TemporalEnsembler(horizon, k, "oldest")
+    outs_new = [newest(c)[0] for c in chunks]
+    outs_old = [oldest(c)[0] for c in chunks]
+    w = [math.exp(-k * a) for a in (2, 1, 0)]  # ages of the chunks at step 2: 2, 1, 0
+    assert outs_new[2] == pytest.approx((w[0] * 1 + w[1] * 2 + w[2] * 4) / sum(w))
+    assert outs_old[2] == pytest.approx((1 * 1 + math.exp(-k) * 2 + math.exp(-2 * k) * 4) / sum(w))
+    assert outs_new[2] > outs_old[2]  # the newest chunk weighs most in the authors' order
+    assert outs_new[0] == outs_old[0] == 1.0
+    # chunks older than the horizon drop out
+    newest(np.full((horizon, 1), 8.0))
+    assert len(newest.chunks) == horizon
+
+
+def test_noise_schedule_is_diffusers_cosine_ddpm():
+    config = make_config("diffusion", "paper", "vision")
+    scheduler = make_scheduler(config)
+    assert isinstance(scheduler, DDPMScheduler) and scheduler.config.num_train_timesteps == 100
+    # squaredcos_cap_v2 by hand: alpha_bar(t) = cos((t / T + 0.008) / 1.008 * pi / 2)^2
+    f = lambda t: math.cos((t / 100 + 0.008) / 1.008 * math.pi / 2) ** 2  # noqa: E731
+    betas = [min(1 - f(i + 1) / f(i), 0.999) for i in range(100)]
+    alpha_bar = np.cumprod(1 - np.array(betas))
+    x, eps = torch.ones(1, 3, 4), torch.full((1, 3, 4), 0.5)
+    for t in (0, 37, 99):
+        expected = math.sqrt(alpha_bar[t]) * 1.0 + math.sqrt(1 - alpha_bar[t]) * 0.5
+        noisy = scheduler.add_noise(x, eps, torch.tensor([t]))
+        assert noisy[0, 0, 0].item() == pytest.approx(expected, rel=1e-5)
+    scheduler.set_timesteps(config.inference_steps)
+    assert len(scheduler.timesteps) == 10
+
+
+# Diffusion Policy needs far more steps than a CI run has to follow a demo to centimetres (after 200
+# steps its sampled goals are still tens of cm off), so for it only the loss is checked here.
+@pytest.mark.parametrize("name, steps, threshold, tolerance", [("act", 100, 0.5, 0.04), ("diffusion", 200, 0.7, None)])
+def test_overfits_one_demonstration_and_follows_it_in_the_lab(name, steps, threshold, tolerance, small_bags, tmp_path):
+    """Loss (mean of the last 25 steps; ACT: L1 + 10 KL, DP: noise MSE) falls below the threshold,
+    and in the lab the first goals stay within ``tolerance`` m of the demonstrated ones and head
+    the same way (a CI-sized training run learns the motion, not the millimetres)."""
+    # one demo to memorise: validation on none, cameras and tactile as in a visuotactile policy
+    root = tmp_path / "one"
+    demo = sorted((small_bags / "usb_plug").glob("episode_*"))[0]
+    (root / "usb_plug").mkdir(parents=True)
+    (root / "usb_plug" / demo.name).symlink_to(demo)
+    config = make_config(name, "cpu", "visuotactile", overrides=TINY[name] + [
+        f"steps={steps}", "val_every=25", "val_fraction=0", "lr=1e-3", "lr_backbone=1e-3", "batch_size=4"])
+    metrics = train(name, root, config, tmp_path / "policy.pt", cache_dir=tmp_path / "cache", progress=False,
+                    log=lambda *a: None)
+    assert metrics["train_loss"] < threshold, metrics
+    policy = load_policy(tmp_path / "policy.pt")
+    episode = load_episodes(root, preprocessing(config), tmp_path / "cache")[0]
+    with Lab(LabConfig(height=48, width=64)) as lab:
+        obs = lab.reset("usb_plug", int(episode.facts["seed"]))
+        policy.reset()
+        errors = []
+        start = obs["ee_pos"].copy()
+        for t in range(8):
+            goal = policy.select_action(obs)
+            errors.append(np.linalg.norm(goal[:3] - episode.goal[t, :3]))
+            obs, _ = lab.step(goal)
+    assert all(np.isfinite(errors))
+    if tolerance is None:
+        return
+    assert max(errors) < tolerance, errors
+    moved, demonstrated = obs["ee_pos"] - start, episode.state[8, :3] - episode.state[0, :3]
+    assert moved @ demonstrated / (np.linalg.norm(moved) * np.linalg.norm(demonstrated)) > 0.7

@@ -1,0 +1,161 @@
+"""What every policy shares: its configuration base, the observation encoders' inputs, normalisation
+buffers, and the `Policy` interface that the trainer, the evaluator and policy_node call.
+
+    policy.reset()                       # new episode: clears ensembling / queued actions
+    goal = policy.select_action(obs)     # obs: raw arrays of one step -> goal (4,) numpy
+    chunk = policy.predict_chunk(batch)  # (B, horizon, 4) goals, unnormalised
+    loss, info = policy(batch)           # training loss on a batch from vital.train
+
+Batches hold raw float tensors (``images`` (B, C, 3, H, W) in 0..1, ``tactile`` (B, 3, h, w) px,
+``state`` (B, 4) m, ``action`` (B, horizon, 4) goals in m, ``action_is_pad`` (B, horizon) bool);
+policies normalise inside with the statistics they were built with, which travel in the checkpoint.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..dataset import fit
+from ..features import CAMERA_NAMES
+
+MODALITIES = ("vision", "visuotactile", "tactile")
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """Settings every policy has. Sizes are (height, width) px.
+
+    Attributes:
+        modality: "vision" (cameras + state), "visuotactile" (+ GelSight) or "tactile" (GelSight + state).
+        cameras, image_size, tactile_size, tactile_lag: observation preprocessing (see vital.dataset).
+        horizon: actions predicted per query.
+        encoders: a `vital pretrain` file whose encoders initialise the policy's, or None (random).
+        freeze_tactile: keep a pretrained tactile encoder fixed (the authors' code does).
+        steps, batch_size, lr, lr_backbone, weight_decay: optimisation.
+        val_every: steps between validation passes; val_samples: validation windows.
+        val_fraction, split_seed: the episode split (paper: 80/20); seed: init and sampling.
+        threads: torch CPU threads (0: torch's default).
+    """
+
+    modality: str = "visuotactile"
+    cameras: tuple[str, ...] = CAMERA_NAMES
+    image_size: tuple[int, int] = (240, 320)
+    tactile_size: tuple[int, int] = (240, 320)
+    tactile_lag: int = 0
+    horizon: int = 20
+    encoders: str | None = None
+    freeze_tactile: bool = True
+    steps: int = 20000
+    batch_size: int = 8
+    lr: float = 1e-4
+    lr_backbone: float = 1e-5
+    weight_decay: float = 1e-4
+    val_every: int = 500
+    val_samples: int = 256
+    val_fraction: float = 0.2
+    split_seed: int = 0
+    seed: int = 0
+    threads: int = 0
+
+    def __post_init__(self) -> None:
+        if self.modality not in MODALITIES:
+            raise ValueError(f"{type(self).__name__}.modality must be one of {', '.join(MODALITIES)}, got {self.modality!r}")
+        for name in ("horizon", "steps", "batch_size", "val_every", "val_samples"):
+            if getattr(self, name) < (0 if name == "steps" else 1):
+                raise ValueError(f"{type(self).__name__}.{name} has an invalid value: {getattr(self, name)!r}")
+        for name in ("lr", "lr_backbone"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{type(self).__name__}.{name} must be positive, got {getattr(self, name)!r}")
+
+    @property
+    def uses_vision(self) -> bool:
+        return self.modality in ("vision", "visuotactile")
+
+    @property
+    def uses_tactile(self) -> bool:
+        return self.modality in ("visuotactile", "tactile")
+
+
+class Normalisation(nn.Module):
+    """Dataset statistics as buffers (so they are saved with the weights)."""
+
+    def __init__(self, stats: dict) -> None:
+        super().__init__()
+        for key, values in stats.items():
+            for part, value in values.items():
+                self.register_buffer(f"{key}_{part}", torch.tensor(value, dtype=torch.float32))
+
+    def images(self, x: torch.Tensor) -> torch.Tensor:  # (..., 3, H, W) in 0..1
+        return (x - self.image_mean.view(3, 1, 1)) / self.image_std.view(3, 1, 1)
+
+    def tactile(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.tactile_mean.view(3, 1, 1)) / self.tactile_std.view(3, 1, 1)
+
+    def state(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.state_mean) / self.state_std
+
+
+class Policy(nn.Module):
+    """Base class. Subclasses set ``name`` and implement ``forward`` and ``predict_chunk``;
+    ``select_action`` turns chunks into one goal per step (ensembling or a queue)."""
+
+    name = ""
+    config_class = PolicyConfig
+
+    def __init__(self, config: PolicyConfig, stats: dict) -> None:
+        super().__init__()
+        self.config = config
+        self.stats = stats
+        self.norm = Normalisation(stats)
+
+    def reset(self) -> None:
+        raise NotImplementedError
+
+    @torch.no_grad()
+    def select_action(self, obs: dict) -> np.ndarray:
+        raise NotImplementedError
+
+    def predict_chunk(self, batch: dict) -> torch.Tensor:
+        raise NotImplementedError
+
+    def vision_encoders(self) -> list[nn.Module]:
+        """The ResNet-18s that read camera images (ACT: one shared; DP: one per camera)."""
+        return [self.vision_encoder] if hasattr(self, "vision_encoder") else list(getattr(self, "camera_encoders", []))
+
+    def load_pretrained(self, path: str) -> None:
+        """Initialise the encoders from a `vital pretrain` file; freeze the tactile one if configured."""
+        from ..pretrain import load_encoders
+
+        blob = load_encoders(path)
+        for encoder in self.vision_encoders():
+            encoder.load_state_dict(blob["vision_encoder"])
+        if hasattr(self, "tactile_encoder"):
+            self.tactile_encoder.load_state_dict(blob["tactile_encoder"])
+            self.tactile_encoder.requires_grad_(not self.config.freeze_tactile)
+
+    def optim_groups(self) -> list[dict]:
+        """Parameter groups: the ResNet backbones at lr_backbone, the rest at lr; frozen ones left out."""
+        backbone_ids = {id(p) for m in [*self.vision_encoders(), getattr(self, "tactile_encoder", None)] if m
+                        for p in m.parameters()}
+        trainable = [p for p in self.parameters() if p.requires_grad]
+        return [{"params": [p for p in trainable if id(p) not in backbone_ids], "lr": self.config.lr},
+                {"params": [p for p in trainable if id(p) in backbone_ids], "lr": self.config.lr_backbone}]
+
+    def observation_batch(self, obs: dict) -> dict:
+        """One step's raw observation -> a batch of one. ``obs`` as the lab gives it: "images"
+        {camera: H x W x 3 uint8}, "tactile" H x W x 3, "ee_pos" (3), "gripper_width"; images and
+        tactile are resized to the policy's sizes as the dataset does."""
+        cfg = self.config
+        state = np.array([*obs["ee_pos"], obs["gripper_width"]], dtype=np.float32)
+        batch = {"state": torch.from_numpy(state)[None]}
+        if cfg.uses_vision:
+            images = np.stack([fit(obs["images"][name], cfg.image_size) for name in cfg.cameras])
+            batch["images"] = torch.from_numpy(images).float().div_(255.0).permute(0, 3, 1, 2)[None]
+        if cfg.uses_tactile:
+            tactile = fit(np.asarray(obs["tactile"], dtype=np.float32), cfg.tactile_size)
+            batch["tactile"] = torch.from_numpy(np.ascontiguousarray(tactile)).permute(2, 0, 1)[None]
+        return batch

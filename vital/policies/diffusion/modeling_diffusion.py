@@ -1,0 +1,170 @@
+"""Diffusion Policy: a 1-D temporal conditional UNet denoising action sequences (DDPM / DDIM from
+`diffusers`).
+
+Each camera has its own ResNet-18 (identically initialised: from the pretrained vision encoder
+when given), the GelSight its own; features are globally average-pooled to 512 each and, with the
+normalised state, form the global condition of every FiLM layer (out = scale * x + bias). Actions
+are absolute goals, min-max normalised to [-1, 1]; observation horizon 1, prediction horizon 20, the
+first 8 executed before re-planning.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from diffusers import DDIMScheduler, DDPMScheduler
+from torch import nn
+
+from ...encoders import FEATURE_DIM, ResNet18
+from ...features import ACTION_DIM, STATE_DIM
+from ..base import Policy
+from .configuration_diffusion import DiffusionConfig
+
+
+class SinusoidalStepEmbedding(nn.Module):
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.dim = dim
+
+    def forward(self, t: torch.Tensor) -> torch.Tensor:
+        half = self.dim // 2
+        freq = torch.exp(torch.arange(half, device=t.device) * (-math.log(10000.0) / (half - 1)))
+        angle = t.float()[:, None] * freq[None]
+        return torch.cat([angle.sin(), angle.cos()], dim=-1)
+
+
+class Conv1dBlock(nn.Sequential):
+    def __init__(self, inp: int, out: int, kernel: int, groups: int) -> None:
+        super().__init__(nn.Conv1d(inp, out, kernel, padding=kernel // 2), nn.GroupNorm(groups, out), nn.Mish())
+
+
+class ConditionalResidualBlock1D(nn.Module):
+    """Two conv blocks; FiLM from the condition between them: x = scale * x + bias."""
+
+    def __init__(self, inp: int, out: int, cond_dim: int, kernel: int, groups: int) -> None:
+        super().__init__()
+        self.block1, self.block2 = Conv1dBlock(inp, out, kernel, groups), Conv1dBlock(out, out, kernel, groups)
+        self.film = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * out))
+        self.residual = nn.Conv1d(inp, out, 1) if inp != out else nn.Identity()
+
+    def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        scale, bias = self.film(cond).unsqueeze(-1).chunk(2, dim=1)
+        h = scale * self.block1(x) + bias
+        return self.block2(h) + self.residual(x)
+
+
+class ConditionalUnet1D(nn.Module):
+    """(B, T, action_dim) noisy actions, (B,) diffusion steps, (B, cond) -> (B, T, action_dim) noise."""
+
+    def __init__(self, action_dim: int, cond_dim: int, down_dims, kernel: int, groups: int, step_dim: int) -> None:
+        super().__init__()
+        self.step_encoder = nn.Sequential(SinusoidalStepEmbedding(step_dim), nn.Linear(step_dim, 4 * step_dim),
+                                          nn.Mish(), nn.Linear(4 * step_dim, step_dim))
+        cond = step_dim + cond_dim
+        dims = [action_dim, *down_dims]
+        block = lambda i, o: ConditionalResidualBlock1D(i, o, cond, kernel, groups)  # noqa: E731
+        self.down = nn.ModuleList()
+        for level, (inp, out) in enumerate(zip(dims[:-1], dims[1:])):
+            last = level == len(down_dims) - 1
+            self.down.append(nn.ModuleList([block(inp, out), block(out, out),
+                                            nn.Identity() if last else nn.Conv1d(out, out, 3, 2, 1)]))
+        self.mid = nn.ModuleList([block(dims[-1], dims[-1]), block(dims[-1], dims[-1])])
+        self.up = nn.ModuleList()
+        for level, (inp, out) in enumerate(reversed(list(zip(dims[1:-1], dims[2:])))):
+            self.up.append(nn.ModuleList([block(2 * out, inp), block(inp, inp), nn.ConvTranspose1d(inp, inp, 4, 2, 1)]))
+        self.final = nn.Sequential(Conv1dBlock(down_dims[0], down_dims[0], kernel, groups),
+                                   nn.Conv1d(down_dims[0], action_dim, 1))
+
+    def forward(self, x: torch.Tensor, step: torch.Tensor, global_cond: torch.Tensor) -> torch.Tensor:
+        cond = torch.cat([self.step_encoder(step), global_cond], dim=-1)
+        x = x.transpose(1, 2)
+        skips = []
+        for first, second, down in self.down:
+            x = second(first(x, cond), cond)
+            skips.append(x)
+            x = down(x)
+        for layer in self.mid:
+            x = layer(x, cond)
+        for first, second, up in self.up:
+            x = second(first(torch.cat([x, skips.pop()], dim=1), cond), cond)
+            x = up(x)
+        return self.final(x).transpose(1, 2)
+
+
+def make_scheduler(config: DiffusionConfig, sampler: str = "ddpm"):
+    cls = DDIMScheduler if sampler == "ddim" else DDPMScheduler
+    return cls(num_train_timesteps=config.train_timesteps, beta_schedule=config.beta_schedule,
+               clip_sample=config.clip_sample, prediction_type="epsilon")
+
+
+class DiffusionPolicy(Policy):
+    name = "diffusion"
+    config_class = DiffusionConfig
+
+    def __init__(self, config: DiffusionConfig, stats: dict) -> None:
+        super().__init__(config, stats)
+        cond_dim = STATE_DIM
+        if config.uses_vision:
+            torch.manual_seed(config.seed)
+            first = ResNet18()
+            self.camera_encoders = nn.ModuleList([first] + [ResNet18() for _ in config.cameras[1:]])
+            for encoder in self.camera_encoders[1:]:  # identically initialised
+                encoder.load_state_dict(first.state_dict())
+            cond_dim += FEATURE_DIM * len(config.cameras)
+        if config.uses_tactile:
+            self.tactile_encoder = ResNet18()
+            cond_dim += FEATURE_DIM
+        self.unet = ConditionalUnet1D(ACTION_DIM, cond_dim, config.down_dims, config.kernel_size, config.n_groups,
+                                      config.step_embed_dim)
+        self.train_scheduler = make_scheduler(config)
+        self.sampler = make_scheduler(config, config.sampler)
+        self._queue: list[np.ndarray] = []
+
+    def _condition(self, batch: dict) -> torch.Tensor:
+        parts = [self.norm.state(batch["state"])]
+        if self.config.uses_vision:
+            images = self.norm.images(batch["images"])
+            parts += [encoder(images[:, c]).mean(dim=(-2, -1)) for c, encoder in enumerate(self.camera_encoders)]
+        if self.config.uses_tactile:
+            parts.append(self.tactile_encoder(self.norm.tactile(batch["tactile"])).mean(dim=(-2, -1)))
+        return torch.cat(parts, dim=-1)
+
+    def _to_unit(self, goal: torch.Tensor) -> torch.Tensor:
+        low, high = self.norm.goal_min, self.norm.goal_max
+        return 2 * (goal - low) / (high - low).clamp_min(1e-6) - 1
+
+    def _from_unit(self, x: torch.Tensor) -> torch.Tensor:
+        low, high = self.norm.goal_min, self.norm.goal_max
+        return (x + 1) / 2 * (high - low).clamp_min(1e-6) + low
+
+    def forward(self, batch: dict):
+        actions = self._to_unit(batch["action"])
+        noise = torch.randn_like(actions)
+        steps = torch.randint(0, self.config.train_timesteps, (len(actions),), device=actions.device)
+        noisy = self.train_scheduler.add_noise(actions, noise, steps)
+        predicted = self.unet(noisy, steps, self._condition(batch))
+        loss = F.mse_loss(predicted, noise)
+        return loss, {"mse": loss.item()}
+
+    @torch.no_grad()
+    def predict_chunk(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
+        cond = self._condition(batch)
+        x = torch.randn(len(cond), self.config.horizon, ACTION_DIM, generator=generator)
+        self.sampler.set_timesteps(self.config.inference_steps)
+        for t in self.sampler.timesteps:
+            eps = self.unet(x, t.expand(len(x)), cond)
+            x = self.sampler.step(eps, t, x, generator=generator).prev_sample
+        return self._from_unit(x)
+
+    def reset(self) -> None:
+        self._queue = []
+
+    @torch.no_grad()
+    def select_action(self, obs: dict) -> np.ndarray:
+        if not self._queue:
+            chunk = self.predict_chunk(self.observation_batch(obs))[0].numpy()
+            self._queue = list(chunk[: self.config.n_action_steps])
+        return self._queue.pop(0)
