@@ -36,6 +36,7 @@ test: setup
 bench: setup
 	$(VENV)/bin/vital bench sim --task usb_plug --json
 	$(VENV)/bin/vital bench operators --episodes 50 --json
+	$(VENV)/bin/vital bench graph
 
 clean:
 	rm -rf runs build *.egg-info .pytest_cache

@@ -1,9 +1,42 @@
-"""Test-wide setup: headless rendering, chosen before anything imports mujoco."""
+"""Test-wide setup: headless rendering, chosen before anything imports mujoco; no node outlives its test."""
 
 import os
+import subprocess
+
+import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 
 # every test run talks DDS on its own domain, so parallel runs (and other users) never cross-talk
 os.environ["ROS_DOMAIN_ID"] = str(1 + os.getpid() % 100)
+
+
+@pytest.fixture(scope="session")
+def small_bags(tmp_path_factory):
+    """Three real usb_plug episode bags from `vital collect` (48 x 64 cameras, full-size tactile)."""
+    from vital.collect import collect
+
+    root = tmp_path_factory.mktemp("bags")
+    collect("usb_plug", 3, root, first_seed=20, height=48, width=64, progress=False)
+    return root
+
+
+@pytest.fixture(autouse=True)
+def _no_leftover_processes():
+    from ros_procs import kill_leftovers
+
+    yield
+    kill_leftovers()
+
+
+@pytest.fixture
+def tiny_disk(tmp_path):
+    """A 3 MiB tmpfs (needs root, as here and in CI)."""
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mount)], capture_output=True, text=True)
+    if done.returncode:
+        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.strip()}")
+    yield mount
+    subprocess.run(["umount", str(mount)], check=True)

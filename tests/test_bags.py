@@ -117,18 +117,6 @@ def test_kill_9_mid_episode_is_detected_and_recovered(tmp_path):
     assert bags.scan(tmp_path)["unfinished"] == []
 
 
-@pytest.fixture
-def tiny_disk(tmp_path):
-    """A 3 MiB tmpfs (needs root, as here and in CI)."""
-    mount = tmp_path / "disk"
-    mount.mkdir()
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mount)], capture_output=True, text=True)
-    if done.returncode:
-        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.strip()}")
-    yield mount
-    subprocess.run(["umount", str(mount)], check=True)
-
-
 def test_full_disk_ends_the_episode_and_keeps_finished_ones(tiny_disk):
     first = bags.EpisodeWriter(tiny_disk / "usb_plug" / "episode_0000", {"task": "usb_plug"})
     write_steps(first, 1)

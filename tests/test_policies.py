@@ -9,11 +9,11 @@ import torch
 from diffusers import DDPMScheduler
 
 from sim_bridge import Lab, LabConfig
-from vital.dataset import load_episodes
+from vital.dataset import Preprocessing, load_episodes
 from vital.policies import MODALITIES, POLICIES
 from vital.policies.act.modeling_act import TemporalEnsembler
 from vital.policies.diffusion.modeling_diffusion import make_scheduler
-from vital.train import load_policy, make_config, policy_stats, preprocessing, save_policy, train, windows
+from vital.train import load_policy, make_config, policy_stats, save_policy, train, windows
 
 # small enough to train in seconds on a CPU
 TINY = {
@@ -27,7 +27,7 @@ TINY = {
 @pytest.fixture(scope="module")
 def episodes(small_bags, tmp_path_factory):
     config = make_config("act", "cpu", "visuotactile", overrides=TINY["act"])
-    return load_episodes(small_bags, preprocessing(config), tmp_path_factory.mktemp("cache"))
+    return load_episodes(small_bags, Preprocessing.of(config), tmp_path_factory.mktemp("cache"))
 
 
 def build(name, modality, episodes, extra=()):
@@ -128,7 +128,7 @@ def test_overfits_one_demonstration_and_follows_it_in_the_lab(name, steps, thres
                     log=lambda *a: None)
     assert metrics["train_loss"] < threshold, metrics
     policy = load_policy(tmp_path / "policy.pt")
-    episode = load_episodes(root, preprocessing(config), tmp_path / "cache")[0]
+    episode = load_episodes(root, Preprocessing.of(config), tmp_path / "cache")[0]
     with Lab(LabConfig(height=48, width=64)) as lab:
         obs = lab.reset("usb_plug", int(episode.facts["seed"]))
         policy.reset()

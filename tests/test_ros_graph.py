@@ -1,10 +1,11 @@
 """The ROS 2 graph as real processes over real DDS (this run's own ROS_DOMAIN_ID, see conftest)."""
 
 import json
+import shutil
 import signal
 import subprocess
-import sys
 import time
+import urllib.request
 
 import numpy as np
 import pytest
@@ -13,33 +14,13 @@ from mcap_ros2.reader import read_ros2_messages
 
 from vital import bags
 from vital import lab_messages as lm
+from vital import messages as msg
 from vital import topics as t
 from vital.bringup import BringupConfig, Graph
 
+from ros_procs import monitor, node, stop, wait_for
+
 H, W = 24, 32  # small camera images keep the graph light on two cores
-
-
-def node(module, *params, **kwargs):
-    args = [sys.executable, "-m", f"vital_nodes.{module}", "--ros-args"]
-    for p in params:
-        args += ["-p", p]
-    return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kwargs)
-
-
-def monitor(tmp_path, topics, duration):
-    out = tmp_path / f"monitor_{time.monotonic_ns()}.json"
-    quoted = ",".join(f"'{x}'" for x in topics)
-    proc = node("monitor_node", f"topics:=[{quoted}]", f"duration:={float(duration)}", f"out:={out}")
-    return proc, out
-
-
-def wait_for(predicate, timeout, what):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return
-        time.sleep(0.2)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 @pytest.fixture(scope="module")
@@ -70,8 +51,6 @@ def test_recorded_bag_opens_with_both_readers(recorded):
 
     shapes = {}
     for topic, _, message in bags.read_messages(recorded, [t.TACTILE_STRAIN, t.camera_compressed("front")]):
-        from vital import messages as msg
-
         array = msg.image_to_array(message) if topic == t.TACTILE_STRAIN else msg.compressed_to_array(message)
         shapes[topic] = (array.shape, array.dtype)
     assert shapes[t.TACTILE_STRAIN] == ((240, 320, 3), np.float32)
@@ -85,7 +64,8 @@ def test_recorded_bag_opens_with_both_readers(recorded):
 def test_replay_keeps_the_recorded_spacing(recorded, tmp_path):
     probe, out = monitor(tmp_path, [t.JOINT_STATES, t.TACTILE_STRAIN], duration=12)
     time.sleep(2.0)  # let the monitor join the graph
-    replay = node("replay_node", f"bag:={recorded}", f"topics:=['{t.JOINT_STATES}','{t.TACTILE_STRAIN}']")
+    replay = node("replay_node", f"bag:={recorded}", f"topics:=['{t.JOINT_STATES}','{t.TACTILE_STRAIN}']",
+                  "wait_for_subscribers:=1")
     assert replay.wait(30) == 0, replay.stdout.read()
     probe.send_signal(signal.SIGINT)
     probe.wait(10)
@@ -100,7 +80,7 @@ def test_replay_keeps_the_recorded_spacing(recorded, tmp_path):
 
 def test_bad_goals_are_rejected_or_clamped_and_the_sim_runs_on(tmp_path):
     goals = tmp_path / "goals" / "episode_0000"
-    writer = bags.EpisodeWriter(goals, {"task": "cube_stack"})
+    writer = bags.EpisodeWriter(goals, {"task": "cube_stack", "seed": 0})
     for i, goal in enumerate([[0.5, 0.0, float("nan"), 0.04], [5.0, -3.0, 2.0, 0.04]] * 3):
         for topic, data in lm.goal_messages(i, goal):
             writer.write(topic, i * 300_000_000, data)
@@ -126,3 +106,167 @@ def test_unknown_task_fails_at_start_up_naming_the_valid_ones():
     log = sim.communicate(timeout=30)[0]
     assert sim.returncode == 2
     assert "unknown task 'nope'; valid tasks: usb_plug, rect_stack, cube_stack" in log
+
+
+STATE_AND_GOALS = (t.JOINT_STATES, t.EE_POSE, t.GRIPPER_STATES, t.GOAL_POSE, t.GOAL_WIDTH)
+
+
+def topics_param(topics) -> str:
+    return "topics:=[" + ",".join(f"'{x}'" for x in topics) + "]"
+
+
+def press(teleop, keys: str) -> None:
+    """Type ``keys`` into a keyboard teleop_node's stdin."""
+    teleop.stdin.write(keys)
+    teleop.stdin.flush()
+
+
+def press_until(teleop, key: str, predicate, timeout: float, what: str) -> None:
+    """Press ``key`` until ``predicate()``: an event sent before DDS matched the recorder is lost, and
+    extra presses of start / stop only draw a warning from it."""
+    def pressed() -> bool:
+        if predicate():
+            return True
+        press(teleop, key)
+        return False
+
+    wait_for(pressed, timeout, what)
+
+
+def test_scripted_episode_through_dds_reaches_success_in_lockstep(tmp_path):
+    """sim in lockstep with /clock + scripted teleop + recorder on sim time: a whole cube_stack episode."""
+    recorder = node("recorder_node", f"out:={tmp_path}", "task:=cube_stack", "episodes:=1", "use_sim_time:=true",
+                    topics_param(STATE_AND_GOALS))
+    teleop = node("teleop_node")
+    time.sleep(2.0)  # both listening before the sim's first state
+    sim = node("sim_node", "task:=cube_stack", "real_time:=false")
+    episode = tmp_path / "cube_stack" / "episode_0000"
+    wait_for(lambda: bags.is_finished(episode), 90, "the recorder to finish the episode")
+    sim_log = stop(sim, teleop, recorder)[0]
+    assert "done after" in sim_log and "stacked" in sim_log, sim_log
+    meta = bags.read_metadata(episode)
+    assert meta["custom_data"]["success"] == "True" and meta["custom_data"]["seed"] == "0"
+    states = [m for _, _, m in bags.read_messages(episode, [t.JOINT_STATES])]
+    stamps = np.array([msg.stamp_ns(m.header) for m in states])
+    assert len(states) > 50 and np.all(np.diff(stamps) == 100_000_000)  # one state per 100 ms sim step
+
+
+def test_goals_replay_resets_the_sim_and_re_executes_the_episode(tmp_path):
+    from vital.collect import collect
+
+    (result,) = collect("cube_stack", 1, tmp_path, first_seed=0, height=H, width=W, progress=False)
+    assert result["success"]
+    # the wrong episode on purpose; a long goal_timeout, so that no step holds for want of a goal under load
+    sim = node("sim_node", "task:=usb_plug", "seed:=7", "real_time:=false", "goal_timeout:=10.0")
+    replay = node("replay_node", f"bag:={result['path']}", "mode:=goals", "rate:=4.0")
+    assert replay.wait(90) == 0, replay.stdout.read()
+    assert "reset to cube_stack seed 0" in replay.stdout.read()
+    sim_log = stop(sim)[0]
+    # lockstep: one step per recorded goal, so the re-execution ends where the recording did
+    assert f"episode 0 done after {result['steps']} steps: stacked" in sim_log, sim_log
+
+
+def test_keyboard_teleop_drives_the_recorder_and_kill_9_keeps_finished_episodes(tmp_path, capsys):
+    from vital.cli import main
+
+    sim = node("sim_node", "task:=usb_plug")
+    recorder = node("recorder_node", f"out:={tmp_path}", "operator:=keyboard", topics_param(STATE_AND_GOALS))
+    teleop = node("teleop_node", "operator:=keyboard", stdin=subprocess.PIPE)
+    first, cut = (tmp_path / "usb_plug" / f"episode_{i:04d}" for i in (0, 1))
+
+    press_until(teleop, "1", lambda: list(first.glob("*.mcap")), 60, "the keyboard's start to open an episode")
+    press(teleop, " ")  # clutch
+    time.sleep(0.5)
+    press(teleop, "wwwg")  # 3 x 5 mm along +x, close the gripper
+    time.sleep(1.5)
+    press_until(teleop, "2", lambda: bags.is_finished(first), 20, "the keyboard's success to finish the episode")
+    press_until(teleop, "1", lambda: list(cut.glob("*.mcap")), 20, "the keyboard's start to open episode 1")
+    wait_for(lambda: bags.salvageable(cut) > 0, 30, "a complete chunk of episode 1")
+    recorder.send_signal(signal.SIGKILL)
+    recorder.wait(10)
+    stop(sim, teleop)
+
+    assert bags.scan(tmp_path) == {"finished": [first], "unfinished": [cut]}
+    meta = bags.read_metadata(first)
+    assert meta["custom_data"]["success"] == "True" and meta["custom_data"]["operator"] == "keyboard"
+    goals = [msg.pose_position(m)[0] for _, _, m in bags.read_messages(first, [t.GOAL_POSE])]
+    widths = [m.data for _, _, m in bags.read_messages(first, [t.GOAL_WIDTH])]
+    assert np.isclose(max(goals) - min(goals), 0.015) and widths[0] == 0.08 and widths[-1] == 0.0
+    ee = [msg.pose_position(m)[0] for _, _, m in bags.read_messages(first, [t.EE_POSE])]
+    assert ee[-1] - ee[0] > 0.01  # the arm followed
+
+    assert main(["bags", str(tmp_path)]) == 0
+    assert f"unfinished: {cut} (cut short; --recover salvages the" in capsys.readouterr().out
+    assert main(["bags", str(tmp_path), "--recover"]) == 0
+    assert f"recovered: {cut}" in capsys.readouterr().out
+    facts = bags.read_metadata(cut)["custom_data"]
+    assert facts["recovered"] == "true" and facts["success"] == "unknown" and facts["operator"] == "keyboard"
+    assert bags.read_metadata(first) == meta  # untouched
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_vr_teleop_over_websocket_moves_the_arm_and_labels_the_episode(tmp_path):
+    from websockets.sync.client import connect
+
+    from vital.teleop import vr_test_client
+
+    port = _free_port()
+    sim = node("sim_node", "task:=cube_stack")
+    teleop = node("teleop_node", "operator:=vr", f"vr_port:={port}")
+    probe, out = monitor(tmp_path, [t.EE_POSE, t.GOAL_POSE, t.TELEOP_EVENTS], duration=120)
+    url = f"ws://127.0.0.1:{port}"
+
+    def teleop_ready() -> bool:  # the server answers, and its goal is anchored at the arm
+        try:
+            with connect(url, open_timeout=1) as ws:
+                ws.send(json.dumps({"position": [0, 0, 0]}))
+                return any(json.loads(ws.recv())["goal"])
+        except OSError:
+            return False
+
+    wait_for(teleop_ready, 60, "the VR teleop to serve its WebSocket with the arm's pose")
+    with urllib.request.urlopen(f"http://127.0.0.1:{port}/") as page:  # the WebXR page, same address
+        assert page.headers["Content-Type"].startswith("text/html") and b"immersive-vr" in page.read()
+    with connect(url) as ws:  # bad input gets a one-line error naming the problem
+        ws.send(json.dumps({"position": [0, 0]}))
+        assert "'position' must be 3 finite numbers" in json.loads(ws.recv())["error"]
+    replies = vr_test_client(url, frames=30, period=0.1)
+    time.sleep(1.0)
+    stop(probe, teleop, sim)
+
+    engaged = [r["goal"][0] for r in replies if r["engaged"]]
+    assert 0.02 < max(engaged) - min(engaged) <= 0.03
+    seen = json.loads(out.read_text())
+    assert [m["text"] for m in seen[t.TELEOP_EVENTS]] == ["start", "success"]
+    goal_x = [m["position"][0] for m in seen[t.GOAL_POSE]]
+    ee_x = [m["position"][0] for m in seen[t.EE_POSE]]
+    assert 0.02 < max(goal_x) - min(goal_x) <= 0.03 and ee_x[-1] - ee_x[0] > 0.015
+
+
+def test_full_disk_ends_the_recorders_episode_and_keeps_finished_ones(tiny_disk):
+    sim = node("sim_node", "task:=usb_plug")
+    gelsight = node("gelsight_node", "publish_preview:=false")
+    recorder = node("recorder_node", f"out:={tiny_disk}", topics_param([t.JOINT_STATES, t.TACTILE_STRAIN]))
+    teleop = node("teleop_node", "operator:=keyboard", stdin=subprocess.PIPE)
+    first, second = (tiny_disk / "usb_plug" / f"episode_{i:04d}" for i in (0, 1))
+
+    press_until(teleop, "1", lambda: list(first.glob("*.mcap")), 60, "the first episode to start")
+    time.sleep(1.0)  # ~1 MB of tactile maps
+    press_until(teleop, "2", lambda: bags.is_finished(first), 20, "the first episode to finish")
+    press_until(teleop, "1", lambda: second.is_dir(), 20, "the second episode to start")  # it fills the disk
+    wait_for(lambda: shutil.disk_usage(tiny_disk).free < 64 * 1024, 60, "the disk to fill")
+    time.sleep(1.0)  # the recorder's next chunk meets the full disk
+    assert recorder.poll() is None  # still running
+    recorder_log = stop(sim, gelsight, recorder, teleop)[2]
+    assert f"episode {second} ended by a write error" in recorder_log and "No space left" in recorder_log
+    assert bags.scan(tiny_disk) == {"finished": [first], "unfinished": [second]}
+    counts = {x["topic_metadata"]["name"]: x["message_count"]
+              for x in bags.read_metadata(first)["topics_with_message_count"]}
+    assert counts[t.TACTILE_STRAIN] > 5 and len(list(bags.read_messages(first))) == sum(counts.values())

@@ -96,6 +96,11 @@ class EpisodeWriter:
         self._chunk_start_ns: int | None = None
         self.closed = False
 
+    def update_facts(self, **facts) -> None:
+        """Correct episode facts while recording (kept for recovery too)."""
+        self.facts.update({key: str(value) for key, value in facts.items()})
+        _write_atomic(self.path / FACTS_FILE, json.dumps(self.facts))
+
     def write(self, topic: str, log_ns: int, data: bytes) -> None:
         entry = self._topics.get(topic) or self._add_topic(topic)
         if self._chunk_start_ns is not None and log_ns - self._chunk_start_ns > CHUNK_SECONDS * 1e9:
@@ -259,6 +264,12 @@ def recover(path: Path) -> Path:
     return path
 
 
+def salvageable(path: Path) -> int:
+    """How many messages of an unfinished episode bag lie in complete chunks (what ``recover`` keeps)."""
+    mcaps = sorted(Path(path).glob("*.mcap"))
+    return sum(1 for _ in _complete_messages(mcaps[0])) if mcaps else 0
+
+
 def _complete_messages(mcap_path: Path):
     """(topic, log time, data) of every message in the file's complete chunks, streaming from the start."""
     channels: dict[int, Channel] = {}
@@ -274,7 +285,6 @@ def _complete_messages(mcap_path: Path):
                         yield channels[item.channel_id].topic, item.log_time, item.data
         except (McapError, EOFError, ValueError, struct.error):
             return  # the cut: everything before it was complete
-
 
 
 def read_raw_messages(path: Path, topic_names=None):

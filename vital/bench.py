@@ -113,3 +113,78 @@ def bench_gelsight(task: str = "usb_plug", seed: int = 0, pad: str = "train", on
         "ms_per_frame_in_contact": float(times[in_contact].mean()) if in_contact.any() else None,
         "ms_per_frame_no_contact": float(times[~in_contact].mean()) if (~in_contact).any() else None,
     }
+
+
+def bench_pretrain(bags, profile: str, steps: int = 10, overrides: list[str] | None = None, cache_dir=None) -> dict:
+    """Pretraining throughput (images/s through both encoders, forward + backward + step), peak
+    resident memory, and how fast the cached dataset serves samples (one timestep of all cameras
+    + tactile + position = one sample)."""
+    import resource
+
+    import torch
+
+    from .dataset import Preprocessing, load_episodes, normalisation_stats
+    from .pretrain import Normaliser, build_model, contrastive_loss, gather, make_config, step_picks
+
+    config = make_config(profile, overrides)
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    min_length = (config.n_samples - 1) * config.dt_min + 1
+    episodes = load_episodes(bags, Preprocessing.of(config), cache_dir, min_length=min_length)
+    norm = Normaliser(normalisation_stats(episodes))
+
+    start, samples = time.perf_counter(), 0
+    while time.perf_counter() - start < 3.0:
+        picks = step_picks(config, episodes, samples)
+        gather(episodes, picks, norm)
+        samples += sum(len(steps) for _, steps in picks)
+    loader_rate = samples / (time.perf_counter() - start)
+
+    model = build_model(config)
+    optimiser = torch.optim.Adam(model.parameters(), lr=config.lr_encoder)
+    timings = []
+    for step in range(steps + 1):
+        batch = gather(episodes, step_picks(config, episodes, step), norm)
+        begin = time.perf_counter()
+        loss = contrastive_loss(*model(*batch), config.temperature)
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+        timings.append(time.perf_counter() - begin)
+    per_step = float(np.mean(timings[1:]))  # the first step warms up
+    images = config.episodes_per_step * config.n_samples * (len(config.cameras) + 1)
+    return {
+        "profile": profile, "image_size": list(config.image_size), "tactile_size": list(config.tactile_size),
+        "cameras": len(config.cameras), "images_per_step": images, "threads": torch.get_num_threads(),
+        "seconds_per_step": per_step, "images_per_second": images / per_step,
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "loader_samples_per_second": loader_rate,
+    }
+
+
+def bench_policy(path, steps: int = 60, threads: int = 2, task: str = "usb_plug") -> dict:
+    """Inference latency of ``policy.select_action`` per 10 Hz control step, on live lab
+    observations (the time policy_node spends per step; rendering not included)."""
+    import torch
+
+    from .train import load_policy
+
+    torch.set_num_threads(threads)
+    policy = load_policy(path)
+    cfg = policy.config
+    times = []
+    with Lab(LabConfig(height=240, width=320, tactile=cfg.uses_tactile)) as lab:
+        obs = lab.reset(task, 0)
+        policy.reset()
+        for _ in range(steps):
+            start = time.perf_counter()
+            goal = policy.select_action(obs)
+            times.append(1000 * (time.perf_counter() - start))
+            obs, info = lab.step(goal)
+            if info["done"]:
+                obs = lab.reset(task, info["step"])
+                policy.reset()
+    times = np.array(times[1:])  # the first call builds lazily
+    return {"policy": policy.name, "modality": cfg.modality, "threads": threads, "steps": len(times),
+            "p50_ms": float(np.percentile(times, 50)), "p95_ms": float(np.percentile(times, 95)),
+            "max_ms": float(times.max())}

@@ -3,7 +3,8 @@
 Starts sim, cameras, GelSight, teleop (unless --operator none) and, with --record, the recorder,
 each as ``python -m vital_nodes.<node> --ros-args -p ...`` sharing this environment (ROS_DOMAIN_ID
 included). Ctrl-C / SIGTERM stop them all with SIGINT (a node's clean shutdown), then SIGKILL for
-any that did not exit within a few seconds. ros_ws/launch/lab.launch.py starts the same graph.
+any that did not exit within a few seconds. ros_ws/src/vital_nodes/launch/lab.launch.py starts the
+same graph from the same ``node_specs``.
 """
 
 from __future__ import annotations
@@ -46,35 +47,45 @@ class BringupConfig:
             raise ValueError(f"--camera-processes must be 1..{len(CAMERA_NAMES)}, got {self.camera_processes}")
 
 
-def _param(name: str, value) -> list[str]:
+@dataclass
+class NodeSpec:
+    """One process of the graph: the vital_nodes executable, its node name and its parameters."""
+
+    executable: str
+    name: str
+    params: dict
+
+    def command(self) -> list[str]:
+        """``python -m vital_nodes.<executable> --ros-args ...`` in this interpreter."""
+        args = [sys.executable, "-m", f"vital_nodes.{self.executable}", "--ros-args"]
+        for key, value in self.params.items():
+            args += ["-p", f"{key}:={_param_text(value)}"]
+        return [*args, "-r", f"__node:={self.name}"]
+
+
+def _param_text(value) -> str:
     if isinstance(value, bool):
-        value = str(value).lower()
-    elif isinstance(value, (list, tuple)):
-        value = "[" + ",".join(f"'{v}'" for v in value) + "]"
-    return ["-p", f"{name}:={value}"]
+        return str(value).lower()
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join(f"'{v}'" for v in value) + "]"
+    return str(value)
 
 
-def node_commands(cfg: BringupConfig) -> dict[str, list[str]]:
-    """Name -> command line of every process of the graph."""
-    def node(module: str, **params) -> list[str]:
-        args = [sys.executable, "-m", f"vital_nodes.{module}", "--ros-args"]
-        for name, value in params.items():
-            args += _param(name, value)
-        return args
-
+def node_specs(cfg: BringupConfig) -> dict[str, NodeSpec]:
+    """Name -> process of the graph; ros_ws/src/vital_nodes/launch/lab.launch.py starts the same."""
     episode = {"task": cfg.task, "seed": cfg.seed, "pad": cfg.pad}
-    commands = {"sim": node("sim_node", **episode, auto_reset=cfg.episodes != 1)}
+    specs = {"sim": NodeSpec("sim_node", "sim_node", {**episode, "auto_reset": cfg.episodes != 1})}
     groups = [CAMERA_NAMES[i::cfg.camera_processes] for i in range(cfg.camera_processes)]
     for i, cameras in enumerate(groups):
-        commands[f"cameras{i}"] = node("camera_node", cameras=list(cameras), height=cfg.height, width=cfg.width)
-        commands[f"cameras{i}"] += ["-r", f"__node:=camera_node_{i}"]
-    commands["gelsight"] = node("gelsight_node")
+        specs[f"cameras{i}"] = NodeSpec("camera_node", f"camera_node_{i}",
+                                        {"cameras": list(cameras), "height": cfg.height, "width": cfg.width})
+    specs["gelsight"] = NodeSpec("gelsight_node", "gelsight_node", {})
     if cfg.operator != "none":
-        commands["teleop"] = node("teleop_node", operator=cfg.operator)
+        specs["teleop"] = NodeSpec("teleop_node", "teleop_node", {"operator": cfg.operator})
     if cfg.record:
-        commands["recorder"] = node("recorder_node", out=cfg.out, operator=cfg.operator, episodes=cfg.episodes,
-                                       **episode)
-    return commands
+        specs["recorder"] = NodeSpec("recorder_node", "recorder_node",
+                                     {"out": cfg.out, "operator": cfg.operator, "episodes": cfg.episodes, **episode})
+    return specs
 
 
 class Graph:
@@ -85,10 +96,10 @@ class Graph:
         self.processes: dict[str, subprocess.Popen] = {}
 
     def start(self) -> None:
-        for name, command in node_commands(self.cfg).items():
+        for name, spec in node_specs(self.cfg).items():
             # the keyboard teleop reads this terminal; every other node gets no stdin
             stdin = None if name == "teleop" and self.cfg.operator == "keyboard" else subprocess.DEVNULL
-            self.processes[name] = subprocess.Popen(command, stdin=stdin)
+            self.processes[name] = subprocess.Popen(spec.command(), stdin=stdin)
 
     def failed(self) -> list[str]:
         return [f"{name} exited with {p.returncode}" for name, p in self.processes.items() if p.poll() not in (None, 0)]

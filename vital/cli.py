@@ -65,6 +65,112 @@ def _cmd_figure_gelsight(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- learning ------------------------------------------------------------------------------------
+
+def _cmd_pretrain(args: argparse.Namespace) -> int:
+    from .pretrain import make_config, pretrain
+
+    overrides = list(args.set or [])
+    if args.steps is not None:
+        overrides.append(f"steps={args.steps}")
+    if args.init_weights:
+        overrides.append(f"init_weights={args.init_weights}")
+    metrics = pretrain(Path(args.bags), make_config(args.profile, overrides), Path(args.out),
+                       cache_dir=Path(args.cache) if args.cache else None)
+    print(f"retrieval top-1 (tactile -> camera among {1 / metrics['chance']:.0f}): "
+          f"{metrics['retrieval_top1_before']:.3f} before, {metrics['retrieval_top1_after']:.3f} after; "
+          f"encoders in {args.out}")
+    return 0
+
+
+def _cmd_tsne(args: argparse.Namespace) -> int:
+    from .tsne import tsne_figure
+
+    print(tsne_figure(Path(args.bags), Path(args.encoders), Path(args.out), camera=args.camera,
+                      episode=args.episode, cache_dir=Path(args.cache) if args.cache else None))
+    return 0
+
+
+def _cmd_bench_pretrain(args: argparse.Namespace) -> int:
+    from .bench import bench_pretrain
+
+    _print_json(bench_pretrain(Path(args.bags), args.profile, steps=args.steps, overrides=args.set,
+                               cache_dir=Path(args.cache) if args.cache else None))
+    return 0
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from .train import make_config, train
+
+    overrides = list(args.set or [])
+    if args.steps is not None:
+        overrides.append(f"steps={args.steps}")
+    config = make_config(args.policy, args.profile, args.modality, args.encoders, overrides)
+    metrics = train(args.policy, Path(args.bags), config, Path(args.out), cache_dir=Path(args.cache) if args.cache else None)
+    print(f"{args.policy} ({args.modality}): best validation loss {metrics.get('best_val_loss', float('nan')):.4f} "
+          f"at step {metrics.get('best_step')}; checkpoint {args.out}")
+    return 0
+
+
+def _cmd_bench_policy(args: argparse.Namespace) -> int:
+    from .bench import bench_policy
+
+    result = bench_policy(Path(args.policy), steps=args.steps, threads=args.threads)
+    if args.json:
+        _print_json(result)
+    else:
+        print(f"{result['policy']} ({result['modality']}): p50 {result['p50_ms']:.1f} ms, p95 {result['p95_ms']:.1f} ms per step")
+    return 0
+
+
+def _add_learning_commands(sub, bench_sub) -> None:
+    pre = sub.add_parser("pretrain", help="VITaL visuo-tactile contrastive pretraining of the encoders")
+    pre.add_argument("--bags", required=True, help="folder of episode bags (searched recursively)")
+    pre.add_argument("--profile", choices=["cpu", "paper"], default="cpu")
+    pre.add_argument("--out", required=True, help="encoders checkpoint to write (metrics.json goes beside it)")
+    pre.add_argument("--steps", type=int, help="optimisation steps (overrides the profile)")
+    pre.add_argument("--init-weights", help="torchvision resnet18 state dict to initialise both encoders")
+    pre.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any profile value (repeatable)")
+    pre.add_argument("--cache", help="episode cache folder (default: $VITAL_CACHE or ~/.cache/vital)")
+    pre.set_defaults(func=_cmd_pretrain)
+
+    tsne = sub.add_parser("tsne", help="t-SNE of a validation demo's latents before and after pretraining")
+    tsne.add_argument("--bags", required=True)
+    tsne.add_argument("--encoders", required=True)
+    tsne.add_argument("--out", required=True, help="PNG to write")
+    tsne.add_argument("--camera", default="front")
+    tsne.add_argument("--episode", type=int, default=0, help="which validation demo (default: the first)")
+    tsne.add_argument("--cache")
+    tsne.set_defaults(func=_cmd_tsne)
+
+    tr = sub.add_parser("train", help="train ACT or Diffusion Policy on episode bags")
+    tr.add_argument("policy", choices=["act", "diffusion"])
+    tr.add_argument("--bags", required=True)
+    tr.add_argument("--modality", choices=["vision", "visuotactile", "tactile"], required=True)
+    tr.add_argument("--encoders", default="none", help="a `vital pretrain` file, or none for random encoders")
+    tr.add_argument("--profile", choices=["cpu", "paper"], default="cpu")
+    tr.add_argument("--out", required=True, help="best checkpoint (the resume state and a CSV log go beside it)")
+    tr.add_argument("--steps", type=int)
+    tr.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any profile value (repeatable)")
+    tr.add_argument("--cache")
+    tr.set_defaults(func=_cmd_train)
+
+    pol = bench_sub.add_parser("policy", help="inference latency per control step of a trained policy")
+    pol.add_argument("--policy", required=True, help="policy checkpoint")
+    pol.add_argument("--steps", type=int, default=60)
+    pol.add_argument("--threads", type=int, default=2)
+    pol.add_argument("--json", action="store_true")
+    pol.set_defaults(func=_cmd_bench_policy)
+
+    bench = bench_sub.add_parser("pretrain", help="pretraining images/s, peak memory, dataloader samples/s")
+    bench.add_argument("--bags", required=True)
+    bench.add_argument("--profile", choices=["cpu", "paper"], default="cpu")
+    bench.add_argument("--steps", type=int, default=10)
+    bench.add_argument("--set", action="append", metavar="KEY=VALUE")
+    bench.add_argument("--cache")
+    bench.set_defaults(func=_cmd_bench_pretrain)
+
+
 def _task_names() -> list[str]:
     from sim_bridge.tasks import TASKS
 
@@ -98,7 +204,8 @@ def _cmd_bags(args: argparse.Namespace) -> int:
     found = bags.scan(Path(args.root))
     for path in found["unfinished"]:
         if not args.recover:
-            print(f"unfinished: {path} (cut short; --recover salvages its complete chunks)")
+            print(f"unfinished: {path} (cut short; --recover salvages the {bags.salvageable(path)} messages "
+                  f"of its complete chunks)")
             continue
         try:
             print(f"recovered: {bags.recover(path)} ({bags.read_metadata(path)['message_count']} messages)")
@@ -114,6 +221,14 @@ def _cmd_bringup(args: argparse.Namespace) -> int:
     return bringup(BringupConfig(task=args.task, operator=args.operator, record=args.record, out=args.out,
                                  seed=args.seed, pad=args.pad, height=args.height, width=args.width,
                                  camera_processes=args.camera_processes, episodes=args.episodes))
+
+
+def _cmd_bench_graph(args: argparse.Namespace) -> int:
+    from .bench_graph import bench_graph
+
+    _print_json(bench_graph(args.task, seconds=args.seconds, collect_episodes=args.collect_episodes,
+                            height=args.height, width=args.width))
+    return 0
 
 
 def _add_recording_commands(sub, bench_sub) -> None:
@@ -142,6 +257,14 @@ def _add_recording_commands(sub, bench_sub) -> None:
     up.add_argument("--camera-processes", type=int, default=2)
     up.add_argument("--episodes", type=int, default=0, help="with --record: stop after this many (0: never)")
     up.set_defaults(func=_cmd_bringup)
+    graph = bench_sub.add_parser("graph", help="the real-time ROS graph's rates and latencies, bag size, collect "
+                                               "throughput (one JSON object)")
+    graph.add_argument("--task", type=_task, default="usb_plug")
+    graph.add_argument("--seconds", type=float, default=30.0, help="recording time measured (default: 30)")
+    graph.add_argument("--collect-episodes", type=int, default=3, help="vital collect episodes timed (default: 3)")
+    graph.add_argument("--height", type=int, default=240)
+    graph.add_argument("--width", type=int, default=320)
+    graph.set_defaults(func=_cmd_bench_graph)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -185,6 +308,7 @@ def build_parser() -> argparse.ArgumentParser:
     gel.add_argument("--json", action="store_true", help="print one JSON object")
     gel.set_defaults(func=_cmd_bench_gelsight)
     _add_recording_commands(sub, bench_sub)
+    _add_learning_commands(sub, bench_sub)
     return parser
 
 

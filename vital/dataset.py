@@ -66,6 +66,12 @@ class Preprocessing:
     def key(self) -> str:
         return json.dumps({"version": CACHE_VERSION, **asdict(self)}, sort_keys=True)
 
+    @classmethod
+    def of(cls, config) -> Preprocessing:
+        """The preprocessing named by a stage's config (its cameras, sizes and tactile lag)."""
+        return cls(cameras=tuple(config.cameras), image_size=tuple(config.image_size),
+                   tactile_size=tuple(config.tactile_size), tactile_lag=config.tactile_lag)
+
 
 @dataclass
 class Episode:
@@ -197,9 +203,12 @@ def load_episode(path: Path, prep: Preprocessing, cache_dir: Path | None = None)
         for name in ARRAYS:
             np.save(tmp / f"{name}.npy", arrays[name])
         (tmp / "done").write_text(json.dumps({"bag": str(path), "preprocessing": json.loads(prep.key())}))
-        if folder.exists():
-            shutil.rmtree(folder)
-        tmp.rename(folder)
+        try:
+            tmp.rename(folder)
+        except OSError:  # another process (a DDP rank) finished the same entry first
+            if not (folder / "done").is_file():
+                raise
+            shutil.rmtree(tmp)
     arrays = {name: np.load(folder / f"{name}.npy", mmap_mode="r") for name in ARRAYS}
     return Episode(name=str(path), facts=facts, from_cache=from_cache, **arrays)
 

@@ -86,11 +86,7 @@ class PretrainConfig:
         for name, ok in checks.items():
             if not ok:
                 raise ValueError(f"PretrainConfig.{name} has an invalid value: {getattr(self, name)!r}")
-        self.preprocessing()  # validates cameras and sizes
-
-    def preprocessing(self) -> Preprocessing:
-        return Preprocessing(cameras=tuple(self.cameras), image_size=tuple(self.image_size),
-                             tactile_size=tuple(self.tactile_size), tactile_lag=self.tactile_lag)
+        Preprocessing.of(self)  # validates cameras and sizes
 
 
 PROFILES = {
@@ -306,7 +302,7 @@ def pretrain(bags: Path, config: PretrainConfig, out: Path, cache_dir: Path | No
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     min_length = (config.n_samples - 1) * config.dt_min + 1
-    episodes = load_episodes(bags, config.preprocessing(), cache_dir, min_length=min_length)
+    episodes = load_episodes(bags, Preprocessing.of(config), cache_dir, min_length=min_length)
     train, val = split_episodes(episodes, config.val_fraction, config.split_seed)
     stats = normalisation_stats(train, seed=config.seed)
     norm = Normaliser(stats)

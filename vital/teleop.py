@@ -13,18 +13,24 @@ VR WebSocket protocol (``VrSource``): the client sends one JSON text message per
 position in metres in any fixed frame (x forward, y left, z up), trigger 0..1, buttons any of
 "start", "a" (success), "b" (failure), "discard", as pressed in that frame. WebXR gamepad buttons
 map as: 0 trigger, 1 grip = clutch, 4 A/X = "a", 5 B/Y = "b". The server answers each message
-with {"goal": [x, y, z, width], "engaged": bool}. ``python -m vital.teleop --vr-client URL`` is a
-test client that sends a short scripted motion.
+with {"goal": [x, y, z, width], "engaged": bool}, or {"error": "..."} naming what is wrong with it.
+``python -m vital.teleop --vr-client URL`` is a test client that sends a short scripted motion. A plain
+HTTP GET of the same address serves a WebXR page (vital/webxr.html) that streams the right controller
+of a headset; WebXR needs HTTPS there, so give the server a certificate (``certfile``, ``keyfile``).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import queue
 import select
+import ssl
 import sys
 import threading
 from dataclasses import dataclass, field
+from http import HTTPStatus
+from pathlib import Path
 
 import numpy as np
 
@@ -103,11 +109,13 @@ KEY_HELP = ("keys: w/s x+-, a/d y+-, r/f z+-, space clutch, g gripper, 1 start, 
 
 class KeyboardSource:
     """A terminal keyboard as a controller: keys move it in ``step`` metre increments, space toggles
-    the clutch, g toggles the trigger, 1-4 press start / success / failure / discard."""
+    the clutch, g toggles the trigger, 1-4 press start / success / failure / discard. ``stream``
+    (default stdin: a terminal in cbreak mode, or a pipe) is read through its file descriptor, so
+    every key typed since the last sample counts, however fast they came."""
 
     def __init__(self, step: float = 0.005, stream=None) -> None:
         self.step = step
-        self.stream = stream or sys.stdin
+        self.fd = (stream or sys.stdin).fileno()
         self.sample_ = ControllerSample(np.zeros(3), clutch=False, trigger=0.0)
 
     def handle(self, key: str) -> None:
@@ -123,11 +131,12 @@ class KeyboardSource:
             s.buttons.append(["start", "a", "b", "discard"][int(key) - 1])
 
     def sample(self, truth=None) -> ControllerSample:
-        while select.select([self.stream], [], [], 0.0)[0]:
-            key = self.stream.read(1)
-            if not key:
-                break
-            self.handle(key)
+        while select.select([self.fd], [], [], 0.0)[0]:
+            keys = os.read(self.fd, 1024).decode(errors="ignore")
+            if not keys:
+                break  # end of input
+            for key in keys:
+                self.handle(key)
         s = self.sample_
         out = ControllerSample(s.position.copy(), s.clutch, s.trigger, s.buttons)
         s.buttons = []
@@ -151,19 +160,35 @@ def parse_vr_message(text: str) -> ControllerSample:
 
 
 class VrSource:
-    """A VR controller streamed over a WebSocket (protocol in the module docstring). The server runs
-    in a thread; ``sample`` returns the latest pose with the buttons pressed since the last call."""
+    """A VR controller streamed over a WebSocket (protocol in the module docstring), and the WebXR page
+    at the same address. The server runs in a thread; ``sample`` returns the latest pose with the
+    buttons pressed since the last call. With ``certfile`` (and ``keyfile``) it speaks HTTPS / WSS."""
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 8765) -> None:
+    PAGE = Path(__file__).with_name("webxr.html")
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 8765, certfile: str = "", keyfile: str = "") -> None:
         from websockets.sync.server import serve
 
         self.latest = ControllerSample(np.zeros(3), clutch=False, trigger=0.0)
         self.buttons: queue.SimpleQueue[str] = queue.SimpleQueue()
         self.goal = [0.0] * 4
         self.engaged = False
-        self.server = serve(self._client, host, port)
+        context = None
+        if certfile:
+            context = ssl.create_default_context(ssl.Purpose.CLIENT_AUTH)
+            context.load_cert_chain(certfile, keyfile or None)
+        self.server = serve(self._client, host, port, ssl=context, process_request=self._page)
         self.port = self.server.socket.getsockname()[1]
         threading.Thread(target=self.server.serve_forever, daemon=True).start()
+
+    def _page(self, connection, request):
+        """The WebXR page for a plain HTTP request; None lets a WebSocket handshake through."""
+        if request.headers.get("Upgrade", "").lower() == "websocket":
+            return None
+        response = connection.respond(HTTPStatus.OK, self.PAGE.read_text())
+        del response.headers["Content-Type"]
+        response.headers["Content-Type"] = "text/html; charset=utf-8"
+        return response
 
     def _client(self, websocket) -> None:
         for text in websocket:

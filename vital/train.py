@@ -39,11 +39,6 @@ def make_config(policy: str, profile: str, modality: str, encoders: str | None =
     return with_overrides(config, overrides)
 
 
-def preprocessing(config) -> Preprocessing:
-    return Preprocessing(cameras=tuple(config.cameras), image_size=tuple(config.image_size),
-                         tactile_size=tuple(config.tactile_size), tactile_lag=config.tactile_lag)
-
-
 def policy_stats(episodes: list[Episode], horizon: int, seed: int = 0) -> dict:
     """Dataset statistics plus what the policies' action encodings need: goal min / max (DP) and
     mean / std of goal chunks relative to the current EE position (ACT)."""
@@ -148,7 +143,7 @@ def train(policy_name: str, bags: Path, config, out: Path, cache_dir: Path | Non
         torch.set_num_threads(config.threads)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    episodes = load_episodes(bags, preprocessing(config), cache_dir)
+    episodes = load_episodes(bags, Preprocessing.of(config), cache_dir)
     train_eps, val_eps = split_episodes(episodes, config.val_fraction, config.split_seed)
     stats = policy_stats(train_eps, config.horizon, config.seed)
     torch.manual_seed(config.seed)

@@ -17,7 +17,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from sklearn.manifold import TSNE  # noqa: E402
 
-from .dataset import load_episodes, split_episodes  # noqa: E402
+from .dataset import Preprocessing, load_episodes, split_episodes  # noqa: E402
 from .pretrain import Normaliser, build_model, load_encoders  # noqa: E402
 
 
@@ -42,7 +42,7 @@ def tsne_figure(bags: Path, encoders: Path, out: Path, camera: str = "front", ep
     config, norm = blob["config"], Normaliser(blob["stats"])
     if camera not in config.cameras:
         raise ValueError(f"camera {camera!r} was not pretrained; cameras: {', '.join(config.cameras)}")
-    _, val = split_episodes(load_episodes(bags, config.preprocessing(), cache_dir), config.val_fraction,
+    _, val = split_episodes(load_episodes(bags, Preprocessing.of(config), cache_dir), config.val_fraction,
                             config.split_seed)
     if not val:
         raise ValueError(f"no validation demonstration under {bags}")

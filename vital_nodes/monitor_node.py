@@ -1,7 +1,8 @@
 """monitor_node: listens to topics and writes what arrived, for tests and benchmarks.
 
 For each message on ``topics``: receive time, header stamp (when the type has one), size and, for
-poses, the position. After ``duration`` seconds (or on shutdown) it writes JSON to ``out`` and exits.
+poses, the position; for strings, the text. After ``duration`` seconds (or on shutdown) it writes JSON
+to ``out`` and exits.
 """
 
 from __future__ import annotations
@@ -9,7 +10,6 @@ from __future__ import annotations
 import json
 import time
 
-import rclpy
 from rclpy.node import Node
 
 from vital import messages as msg
@@ -39,6 +39,8 @@ class MonitorNode(Node):
             entry["stamp_ns"] = msg.stamp_ns(message.header)
         if hasattr(message, "pose"):
             entry["position"] = msg.pose_position(message).tolist()
+        if isinstance(getattr(message, "data", None), str):
+            entry["text"] = message.data
         if hasattr(message, "height") and hasattr(message, "encoding"):
             entry["shape"] = [message.height, message.width, message.encoding]
         self.seen[topic].append(entry)

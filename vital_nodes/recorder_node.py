@@ -4,7 +4,9 @@ Subscribes with raw=True and writes the CDR bytes it receives unchanged, stamped
 time (the node clock: /clock under use_sim_time). Start, stop and discard come from std_srvs/Trigger
 services (/recorder/start, /recorder/stop, /recorder/discard) or from the teleop buttons on
 /teleop/episode_event ("start", "success" / "failure" stop with that label, "discard"). Episode facts
-come from the sim's ground truth when it is there, else from the parameters. A write error (a full
+(task, seed, pad) come from the first ground truth of the sim received after the start (a start
+pressed on a new episode's first state can reach the recorder before that state does; a different
+task restarts the episode in that task's folder), else from the parameters. A write error (a full
 disk) ends the episode with an error; the finished episodes are separate files and stay intact.
 """
 
@@ -37,13 +39,16 @@ class RecorderNode(Node):
         self.root = Path(p("out"))
         self.facts = {"task": p("task"), "seed": p("seed"), "pad": p("pad"), "operator": p("operator")}
         self.writer: bags.EpisodeWriter | None = None
+        self.facts_confirmed = False  # by a ground truth received since the start
         self.finished = 0
         self.max_episodes = p("episodes")
+        # the executor serves ready subscriptions in creation order: the episode's facts (ground
+        # truth) before the "start" they caused, and that before the first goal sent with it
+        raw_subscription(self, t.GROUND_TRUTH, self._on_truth)
+        raw_subscription(self, t.TELEOP_EVENTS, self._on_event)
         for topic in p("topics"):
             t.topic_type(topic)  # ValueError naming an unknown topic
             raw_subscription(self, topic, lambda data, topic=topic: self._on_message(topic, data))
-        raw_subscription(self, t.GROUND_TRUTH, self._on_truth)
-        raw_subscription(self, t.TELEOP_EVENTS, self._on_event)
         self.status = raw_publisher(self, t.RECORDER_STATUS)
         for name, handler in ((t.RECORDER_START, self.start), (t.RECORDER_STOP, self.stop),
                               (t.RECORDER_DISCARD, self.discard)):
@@ -61,6 +66,7 @@ class RecorderNode(Node):
             return False, f"{self.finished} episodes recorded, the most asked for"
         path = bags.episode_dir(self.root, self.facts["task"])
         self.writer = bags.EpisodeWriter(path, self.facts)
+        self.facts_confirmed = False
         self.get_logger().info(f"recording {path}")
         self._publish_status("recording")
         return True, str(path)
@@ -105,8 +111,21 @@ class RecorderNode(Node):
 
     def _on_truth(self, data: bytes) -> None:
         truth = json.loads(msg.deserialize(data, t.TYPES[t.GROUND_TRUTH]).data)
+        episode = {"task": truth["task"], "seed": truth["seed"], "pad": truth["pad"]}
         if self.writer is None:  # facts of the episode about to be recorded
-            self.facts.update(task=truth["task"], seed=truth["seed"], pad=truth["pad"])
+            self.facts.update(episode)
+        elif not self.facts_confirmed:
+            self.facts_confirmed = True
+            if episode["task"] != self.writer.facts["task"]:  # opened under the wrong task's folder
+                self.get_logger().warning(f"the sim runs {episode['task']}, not {self.writer.facts['task']}: "
+                                          f"restarting the episode under {episode['task']}/")
+                self.writer.discard()
+                self.writer = None
+                self.facts.update(episode)
+                self.start()
+                self.facts_confirmed = True
+            else:
+                self.writer.update_facts(**episode)
 
     def _on_event(self, data: bytes) -> None:
         event = msg.deserialize(data, t.TYPES[t.TELEOP_EVENTS]).data

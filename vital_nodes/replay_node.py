@@ -2,8 +2,10 @@
 
 ``rate`` scales time (2.0 = twice as fast), ``loop`` starts over at the end, ``topics`` selects
 topics (empty: all), ``clock`` publishes /clock from the bag's time. ``mode:=goals`` plays only the
-recorded goals, into a live sim_node started on the bag's task and seed, to re-execute the
-demonstration. The CDR bytes are published unchanged. Exits at the end unless looping.
+recorded goals into a live sim_node to re-execute the demonstration: first it sets that node's task,
+seed and pad parameters to the bag's (``sim_node``: its name) and calls /sim/reset, so no manual
+set-up is needed; a lockstep sim (real_time:=false) then steps once per recorded goal. The CDR bytes
+are published unchanged. Exits at the end unless looping.
 """
 
 from __future__ import annotations
@@ -11,7 +13,11 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import rclpy
 from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from std_srvs.srv import Trigger
 
 from vital import bags
 from vital import messages as msg
@@ -31,6 +37,9 @@ class ReplayNode(Node):
         self.declare_parameter("topics", [""])
         self.declare_parameter("clock", False)
         self.declare_parameter("mode", "topics")
+        self.declare_parameter("sim_node", "sim_node")
+        self.declare_parameter("wait", 10.0)  # seconds to wait for the sim's services / for subscribers
+        self.declare_parameter("wait_for_subscribers", 0)  # topics mode: play once each topic has this many
         p = lambda name: self.get_parameter(name).value  # noqa: E731
         bag, self.rate, self.loop, mode = Path(p("bag")), p("rate"), p("loop"), p("mode")
         if mode not in MODES:
@@ -44,14 +53,50 @@ class ReplayNode(Node):
             raise ValueError(f"replay_node: bag {bag} has no messages on {list(selected) or 'any topic'}")
         self.out = {topic: raw_publisher(self, topic) for topic in {m[0] for m in self.messages}}
         self.clock = raw_publisher(self, t.CLOCK) if p("clock") else None
+        if mode == "goals":
+            self._reset_sim(p("sim_node"), facts, p("wait"))
+        elif p("wait_for_subscribers") > 0:
+            self._wait_for_subscribers(p("wait_for_subscribers"), p("wait"), "subscribers")
         self.get_logger().info(f"playing {len(self.messages)} messages of {bag} ({facts.get('task')} seed "
                                f"{facts.get('seed')}) at rate {self.rate}")
+        # topics mode gives DDS discovery a second to match subscribers; goals mode has matched the sim
+        self.delay_ns = 0 if mode == "goals" else 1_000_000_000
         self._restart()
         self.create_timer(0.002, self._play)
 
+    def _reset_sim(self, sim_node: str, facts: dict, wait: float) -> None:
+        """Set the sim's episode to the bag's (one atomic parameter change) and reset it."""
+        try:
+            episode = [Parameter("task", value=facts["task"]), Parameter("seed", value=int(facts["seed"])),
+                       Parameter("pad", value=facts.get("pad", "train"))]
+        except (KeyError, ValueError) as error:
+            raise ValueError(f"replay_node: bag custom_data lacks a task and integer seed ({error})") from None
+        params = AsyncParameterClient(self, sim_node)
+        reset = self.create_client(Trigger, t.RESET_SERVICE)
+        if not (params.wait_for_services(timeout_sec=wait) and reset.wait_for_service(timeout_sec=wait)):
+            raise ValueError(f"replay_node: no {sim_node} with {t.RESET_SERVICE} answered within {wait} s")
+        self._wait_for_subscribers(1, wait, sim_node)  # the first goal must reach the sim, which waits for it
+        result = self._call(params.set_parameters_atomically(episode), wait).result
+        if not result.successful:
+            raise ValueError(f"replay_node: {sim_node} refused the bag's episode: {result.reason}")
+        self.get_logger().info(self._call(reset.call_async(Trigger.Request()), wait).message)
+
+    def _wait_for_subscribers(self, count: int, wait: float, who: str) -> None:
+        deadline = time.monotonic() + wait
+        while any(pub.get_subscription_count() < count for pub in self.out.values()):
+            if time.monotonic() > deadline:
+                raise ValueError(f"replay_node: {who} did not subscribe to {', '.join(self.out)} within {wait} s")
+            rclpy.spin_once(self, timeout_sec=0.05)
+
+    def _call(self, future, wait: float):
+        rclpy.spin_until_future_complete(self, future, timeout_sec=wait)
+        if not future.done():
+            raise ValueError(f"replay_node: the sim did not answer within {wait} s")
+        return future.result()
+
     def _restart(self) -> None:
         self.index = 0
-        self.wall_start = time.monotonic_ns() + 1_000_000_000  # give DDS discovery a second to match subscribers
+        self.wall_start = time.monotonic_ns() + self.delay_ns
         self.bag_start = self.messages[0][1]
 
     def _play(self) -> None:

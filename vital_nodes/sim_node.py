@@ -2,11 +2,21 @@
 
 Publishes joint states, EE pose and finger states each 10 Hz step, plus the physics state for the
 camera and GelSight mirrors and the ground truth for the scripted operator. Holds its goal until a
-new one arrives. real_time:=false steps as fast as it can and publishes /clock (use_sim_time).
+new one arrives. A goal is an equilibrium pose plus a gripper width.
+
+real_time:=true (default) steps every 100 ms of wall time with the latest goal. real_time:=false
+steps in lockstep with its commander, as fast as the commander answers, and publishes /clock
+(+100 ms a step) for use_sim_time: each published state waits for one goal (pose and width; queued
+in order, so a replayed goal stream re-executes step for step) or for ``goal_timeout`` seconds, then
+the sim steps, holding the last goal if none came; after an episode's last state that goal starts
+the next episode (auto_reset). /sim/reset (std_srvs/Trigger) restarts the episode named by the task,
+seed and pad parameters, which can be set at run time (ros2 param set, or a SetParameters call).
 """
 
 from __future__ import annotations
 
+import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,14 +43,24 @@ def check_episode(task: str, pad: str) -> None:
 
 @dataclass
 class SimConfig:
-    """task, seed and gel pad of the episode; real_time: 10 Hz wall-clock steps (else as fast as
-    possible, with /clock); auto_reset: start the next seed when an episode ends."""
+    """task, seed and gel pad of the episode; real_time: 10 Hz wall-clock steps (else lockstep with
+    the commander, with /clock); goal_timeout: lockstep's wait for a goal (wall seconds);
+    auto_reset: start the next seed when an episode ends."""
 
     task: str
     seed: int
     pad: str
     real_time: bool
+    goal_timeout: float
     auto_reset: bool
+
+    def __post_init__(self) -> None:
+        check_episode(self.task, self.pad)
+        if self.goal_timeout <= 0:
+            raise ValueError(f"sim_node: goal_timeout must be positive (seconds), got {self.goal_timeout}")
+
+
+RUNTIME_PARAMETERS = ("task", "seed", "pad", "auto_reset")  # the others are read at start-up only
 
 
 class SimNode(Node):
@@ -50,28 +70,34 @@ class SimNode(Node):
         self.declare_parameter("seed", 0)
         self.declare_parameter("pad", "train")
         self.declare_parameter("real_time", True)
+        self.declare_parameter("goal_timeout", 1.0)
         self.declare_parameter("auto_reset", False)
         p = lambda name: self.get_parameter(name).value  # noqa: E731
-        self.config = SimConfig(p("task"), p("seed"), p("pad"), p("real_time"), p("auto_reset"))
-        check_episode(self.config.task, self.config.pad)
+        self.config = SimConfig(p("task"), p("seed"), p("pad"), p("real_time"), p("goal_timeout"), p("auto_reset"))
         self.add_on_set_parameters_callback(self._check_parameters)
 
         self.lab = Lab(LabConfig(render=False, tactile=False))
         self.out = {topic: raw_publisher(self, topic) for topic in (
             t.JOINT_STATES, t.EE_POSE, t.GRIPPER_STATES, t.PHYSICS_STATE, t.GROUND_TRUTH, t.CLOCK)}
-        self.pending_pose: np.ndarray | None = None
-        self.pending_width: float | None = None
+        # goals not yet stepped: real time keeps the latest, lockstep all of them in order
+        queue = 1 if self.config.real_time else None
+        self.poses: deque[np.ndarray] = deque(maxlen=queue)
+        self.widths: deque[float] = deque(maxlen=queue)
         raw_subscription(self, t.GOAL_POSE, self._on_goal_pose)
         raw_subscription(self, t.GOAL_WIDTH, self._on_goal_width)
         self.create_service(Trigger, t.RESET_SERVICE, self._on_reset)
         self.sim_ns = 0
         self._reset()
-        self.create_timer(0.1 if self.config.real_time else 0.0, self._step)
+        # lockstep steps when a goal completes (in the width callback) and checks the timeout here
+        self.create_timer(0.1 if self.config.real_time else min(0.05, self.config.goal_timeout), self._tick)
         self.get_logger().info(f"{self.config.task} seed {self.config.seed}, pad {self.config.pad}, "
-                               f"{'real time' if self.config.real_time else 'as fast as possible with /clock'}")
+                               f"{'real time' if self.config.real_time else 'lockstep with its commander, with /clock'}")
 
     def _check_parameters(self, params) -> SetParametersResult:
         values = {p.name: p.value for p in params}
+        fixed = sorted(name for name in values if hasattr(self.config, name) and name not in RUNTIME_PARAMETERS)
+        if fixed:
+            return SetParametersResult(successful=False, reason=f"sim_node: {', '.join(fixed)} can only be set at start-up")
         try:
             check_episode(values.get("task", self.config.task), values.get("pad", self.config.pad))
         except ValueError as error:
@@ -82,10 +108,20 @@ class SimNode(Node):
         return SetParametersResult(successful=True)
 
     def _on_goal_pose(self, data: bytes) -> None:
-        self.pending_pose = msg.pose_position(msg.deserialize(data, t.TYPES[t.GOAL_POSE]))
+        self.poses.append(msg.pose_position(msg.deserialize(data, t.TYPES[t.GOAL_POSE])))
+        self._step_if_lockstep_goal()
 
     def _on_goal_width(self, data: bytes) -> None:
-        self.pending_width = msg.deserialize(data, t.TYPES[t.GOAL_WIDTH]).data
+        self.widths.append(msg.deserialize(data, t.TYPES[t.GOAL_WIDTH]).data)
+        self._step_if_lockstep_goal()
+
+    def _step_if_lockstep_goal(self) -> None:
+        if not self.config.real_time and self.poses and self.widths:
+            self._step()
+
+    def _tick(self) -> None:
+        if self.config.real_time or time.monotonic() - self.published_at >= self.config.goal_timeout:
+            self._step()
 
     def _on_reset(self, request, response):
         self._reset()
@@ -96,27 +132,27 @@ class SimNode(Node):
         cfg = self.config
         self.obs = self.lab.reset(cfg.task, cfg.seed, pad=cfg.pad)
         self.goal = self.lab.goal.copy()  # hold the start pose until a goal arrives
-        self.pending_pose = self.pending_width = None
+        self.poses.clear()
+        self.widths.clear()
         self.info = {"step": 0, "success": False, "unrecoverable": False, "done": False, "reason": ""}
         self._publish()
 
     def _step(self) -> None:
+        goal = self.goal.copy()
+        if self.poses:
+            goal[:3] = self.poses.popleft()
+        if self.widths:
+            goal[3] = self.widths.popleft()
         if self.info["done"]:
             if self.config.auto_reset:
                 self.config.seed += 1
                 self._reset()
             return
-        goal = self.goal.copy()
-        if self.pending_pose is not None:
-            goal[:3] = self.pending_pose
-        if self.pending_width is not None:
-            goal[3] = self.pending_width
         try:
             goal = self.lab.check_goal(goal)
         except ValueError as error:
             self.get_logger().warning(f"goal rejected, holding the last one: {error}", throttle_duration_sec=1.0)
             goal = self.goal
-        self.pending_pose = self.pending_width = None
         self.obs, self.info = self.lab.step(goal)
         self.goal = self.info["goal"]
         if self.info["goal_clamped"]:
@@ -142,6 +178,7 @@ class SimNode(Node):
             "state": self.lab.privileged_state()})))
         for topic, data in pairs:
             self.out[topic].publish(data)
+        self.published_at = time.monotonic()
 
     def destroy_node(self) -> None:
         self.lab.close()

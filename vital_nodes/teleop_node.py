@@ -1,7 +1,8 @@
 """teleop_node: VR-style teleoperation onto the franka_ros2-like goal topics.
 
 ``operator``: scripted (default; fed the sim's ground truth, one goal per sim step), keyboard (in
-this terminal), or vr (a WebSocket server on ``vr_port``; protocol in vital.teleop). The clutch
+this terminal), or vr (a WebSocket server on ``vr_port`` that also serves a WebXR page; protocol in
+vital.teleop). The clutch
 mapping turns controller motion into goals; the episode buttons go to /teleop/episode_event for the
 recorder. Keyboard and VR sample at ``rate_hz`` once the first EE pose has arrived.
 """
@@ -33,6 +34,8 @@ class TeleopNode(Node):
         self.declare_parameter("scale", 1.0)
         self.declare_parameter("vr_host", "127.0.0.1")
         self.declare_parameter("vr_port", 8765)
+        self.declare_parameter("vr_certfile", "")  # with vr_keyfile: HTTPS / WSS, which WebXR needs
+        self.declare_parameter("vr_keyfile", "")
         self.operator = self.get_parameter("operator").value
         if self.operator not in OPERATORS:
             raise ValueError(f"teleop_node: unknown operator {self.operator!r}; valid: {', '.join(OPERATORS)}")
@@ -51,8 +54,11 @@ class TeleopNode(Node):
                     tty.setcbreak(sys.stdin)
                 self.get_logger().info(teleop.KEY_HELP)
             else:
-                self.source = teleop.VrSource(self.get_parameter("vr_host").value, self.get_parameter("vr_port").value)
-                self.get_logger().info(f"VR controller WebSocket on port {self.source.port}")
+                p = lambda name: self.get_parameter(name).value  # noqa: E731
+                self.source = teleop.VrSource(p("vr_host"), p("vr_port"), p("vr_certfile"), p("vr_keyfile"))
+                scheme = "https" if p("vr_certfile") else "http"
+                self.get_logger().info(f"VR controller WebSocket and WebXR page at {scheme}://{p('vr_host')}:"
+                                       f"{self.source.port}/")
             self.ee = None
             raw_subscription(self, t.EE_POSE, self._on_ee_pose)
             self.create_timer(1.0 / self.get_parameter("rate_hz").value, self._tick)
@@ -78,12 +84,13 @@ class TeleopNode(Node):
         goal = self.clutch.update(sample)
         if isinstance(self.source, teleop.VrSource):
             self.source.goal, self.source.engaged = goal.tolist(), self.clutch.anchor is not None
-        if sample.clutch or engaged_before:
-            for topic, data in lm.goal_messages(now_ns(self), goal):
-                self.out[topic].publish(data)
+        # events first: a recorder told "start" then records the goal sent with it
         for button in sample.buttons:
             self.get_logger().info(f"episode event: {teleop.EVENTS[button]}")
             self.out[t.TELEOP_EVENTS].publish(msg.string(teleop.EVENTS[button]))
+        if sample.clutch or engaged_before:
+            for topic, data in lm.goal_messages(now_ns(self), goal):
+                self.out[topic].publish(data)
 
     def destroy_node(self) -> None:
         if self.terminal is not None:

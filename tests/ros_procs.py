@@ -1,0 +1,60 @@
+"""Helpers of the ROS graph tests: nodes as real processes, a monitor process, waiting on a condition."""
+
+import signal
+import subprocess
+import sys
+import time
+
+_started: list[subprocess.Popen] = []
+
+
+def start(args, **kwargs) -> subprocess.Popen:
+    """A process with its output captured as text; killed after the test if still running."""
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kwargs)
+    _started.append(proc)
+    return proc
+
+
+def kill_leftovers() -> None:
+    """SIGKILL what a (failed) test left running."""
+    while _started:
+        proc = _started.pop()
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+
+
+def node(module, *params, **kwargs):
+    """``python -m vital_nodes.<module> --ros-args -p ...``."""
+    args = [sys.executable, "-m", f"vital_nodes.{module}", "--ros-args"]
+    for p in params:
+        args += ["-p", p]
+    return start(args, **kwargs)
+
+
+def monitor(tmp_path, topics, duration):
+    """A monitor_node writing what it received on ``topics`` to the returned JSON path."""
+    out = tmp_path / f"monitor_{time.monotonic_ns()}.json"
+    quoted = ",".join(f"'{x}'" for x in topics)
+    proc = node("monitor_node", f"topics:=[{quoted}]", f"duration:={float(duration)}", f"out:={out}")
+    return proc, out
+
+
+def wait_for(predicate, timeout, what):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def stop(*procs, timeout=15) -> list[str]:
+    """SIGINT each process (a node's clean shutdown); their logs, after asserting each exited with 0."""
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    logs = [p.communicate(timeout=timeout)[0] for p in procs]
+    for p, log in zip(procs, logs):
+        assert p.returncode == 0, log
+    return logs
