@@ -14,7 +14,8 @@ from glob import glob
 from setuptools import setup
 
 PACKAGE = "vital_nodes"
-NODES = ("sim_node", "camera_node", "gelsight_node", "teleop_node", "recorder_node", "replay_node", "monitor_node")
+NODES = ("sim_node", "camera_node", "gelsight_node", "teleop_node", "recorder_node", "replay_node", "monitor_node",
+         "policy_node")
 
 setup(
     name=PACKAGE,

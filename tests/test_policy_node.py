@@ -1,0 +1,55 @@
+"""policy_node over real DDS: a trained checkpoint drives the simulated Panda through sim_node,
+camera_node and gelsight_node; cutting a camera stream makes it hold, and it resumes."""
+
+import json
+import signal
+import threading
+import time
+
+import numpy as np
+
+from ros_procs import monitor, node, stop, wait_for
+from vital import topics as t
+from vital.train import make_config, train
+
+TINY_ACT = ["cameras=wrist,front", "image_size=32x48", "tactile_size=32x48", "hidden_dim=64",
+            "feedforward_dim=128", "encoder_layers=1", "decoder_layers=1", "heads=4", "horizon=10",
+            "steps=3", "val_every=3", "val_samples=4", "threads=1"]
+CAMERAS = ("camera_node", "cameras:=['wrist','front']", "height:=48", "width:=64")
+
+
+def test_policy_drives_the_arm_holds_without_a_camera_and_resumes(small_bags, tmp_path):
+    checkpoint = tmp_path / "act.pt"
+    train("act", small_bags, make_config("act", "cpu", "visuotactile", overrides=TINY_ACT), checkpoint,
+          cache_dir=tmp_path / "cache", progress=False, log=lambda *a: None)
+
+    sim = node("sim_node", "task:=usb_plug", "seed:=3")
+    gelsight = node("gelsight_node")
+    cameras = node(*CAMERAS)
+    probe, out = monitor(tmp_path, [t.EE_POSE, t.GOAL_POSE], duration=120)
+    policy = node("policy_node", f"policy:={checkpoint}", "noise_std:=0.0025")
+    log: list[str] = []
+    threading.Thread(target=lambda: log.extend(iter(policy.stdout.readline, "")), daemon=True).start()
+    said = lambda text: lambda: any(text in line for line in log)  # noqa: E731
+
+    wait_for(said("resuming the policy"), 60, "policy_node to drive once every stream arrives")
+    time.sleep(3.0)
+    cameras.send_signal(signal.SIGINT)
+    cameras.wait(15)
+    wait_for(said("holding: no recent data on /camera/"), 30, "policy_node to hold without cameras")
+    held_at = len(log)
+    cameras = node(*CAMERAS)
+    wait_for(lambda: any("resuming the policy" in line for line in log[held_at:]), 60,
+             "policy_node to resume when the cameras are back")
+    time.sleep(2.0)
+    probe.send_signal(signal.SIGINT)
+    probe.wait(15)
+    policy.send_signal(signal.SIGINT)
+    assert policy.wait(15) == 0
+    stop(cameras, gelsight, sim)
+
+    seen = json.loads(out.read_text())
+    goals = np.array([m["position"] for m in seen[t.GOAL_POSE]])
+    poses = np.array([m["position"] for m in seen[t.EE_POSE]])
+    assert len(goals) > 40 and np.all(np.isfinite(goals))
+    assert np.linalg.norm(poses - poses[0], axis=1).max() > 0.005  # the policy moved the arm
