@@ -123,6 +123,20 @@ def _cmd_bench_policy(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from .evaluate import evaluate
+
+    result = evaluate(Path(args.policy), args.task, trials=args.trials, noise=args.noise, pad=args.pad,
+                      first_seed=args.first_seed, workers=args.workers)
+    if args.json:
+        _print_json(result)
+    else:
+        low, high = result["wilson_95"]
+        print(f"{args.task}: success {result['success_rate']:.2f} [{low:.2f}, {high:.2f}] over {result['trials']} "
+              f"trials, mean length {result['mean_episode_length']:.0f}, strain median {result['strain_median']:.3f} px")
+    return 0
+
+
 def _add_learning_commands(sub, bench_sub) -> None:
     pre = sub.add_parser("pretrain", help="VITaL visuo-tactile contrastive pretraining of the encoders")
     pre.add_argument("--bags", required=True, help="folder of episode bags (searched recursively)")
@@ -154,6 +168,17 @@ def _add_learning_commands(sub, bench_sub) -> None:
     tr.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any profile value (repeatable)")
     tr.add_argument("--cache")
     tr.set_defaults(func=_cmd_train)
+
+    ev = sub.add_parser("eval", help="success rate of a trained policy in the lab (the paper's protocol)")
+    ev.add_argument("--policy", required=True)
+    ev.add_argument("--task", type=_task, required=True)
+    ev.add_argument("--trials", type=int, default=20)
+    ev.add_argument("--noise", type=float, default=0.0025, help="std (m) of the goal noise (paper: 0.0025)")
+    ev.add_argument("--pad", choices=["train", "test"], default="test")
+    ev.add_argument("--first-seed", type=int, default=1000, help="trial seeds start here (demos use 0..)")
+    ev.add_argument("--workers", type=int, default=2)
+    ev.add_argument("--json", action="store_true")
+    ev.set_defaults(func=_cmd_eval)
 
     pol = bench_sub.add_parser("policy", help="inference latency per control step of a trained policy")
     pol.add_argument("--policy", required=True, help="policy checkpoint")
