@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import types
 import typing
 
 
@@ -30,7 +31,7 @@ def with_overrides(config, overrides: list[str] | None):
 
 def _parse(text: str, hint, key: str):
     origin, args = typing.get_origin(hint), typing.get_args(hint)
-    if origin is typing.Union or origin is getattr(__import__("types"), "UnionType", None):
+    if origin in (typing.Union, types.UnionType):
         if text.lower() in ("none", "null", ""):
             return None
         return _parse(text, next(a for a in args if a is not type(None)), key)
@@ -41,11 +42,10 @@ def _parse(text: str, hint, key: str):
             return text.lower() in ("true", "1", "yes")
         if hint in (int, float, str):
             return hint(text)
-        if origin is tuple:
-            items = [s for s in text.replace("x", ",").split(",") if s] if args and args[0] is int else \
-                [s for s in text.split(",") if s]
+        if origin is tuple:  # "a,b,c"; sizes also as "48x64"
             element = args[0] if args else str
-            return tuple(element(s) for s in items)
+            separators = text.replace("x", ",") if element is int else text
+            return tuple(element(item) for item in separators.split(",") if item)
     except ValueError:
         raise ValueError(f"override {key}={text!r}: not a valid {getattr(hint, '__name__', hint)}") from None
     raise ValueError(f"override {key}: fields of type {hint} cannot be set from the command line")
