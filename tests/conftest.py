@@ -7,6 +7,7 @@ import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as vital/__init__.py, before a test imports torch
 
 # every test run talks DDS on its own domain, so parallel runs (and other users) never cross-talk
 os.environ["ROS_DOMAIN_ID"] = str(1 + os.getpid() % 100)
@@ -20,6 +21,22 @@ def small_bags(tmp_path_factory):
     root = tmp_path_factory.mktemp("bags")
     collect("usb_plug", 3, root, first_seed=20, height=48, width=64, progress=False)
     return root
+
+
+@pytest.fixture(scope="session")
+def tiny_act(small_bags, tmp_path_factory):
+    """A visuotactile ACT checkpoint (wrist and front cameras, 32 x 48 inputs, one layer each way)
+    trained for 3 steps on small_bags: seconds, and enough to act."""
+    from vital.train import make_config, train
+
+    overrides = ["cameras=wrist,front", "image_size=32x48", "tactile_size=32x48", "hidden_dim=64",
+                 "feedforward_dim=128", "encoder_layers=1", "decoder_layers=1", "heads=4", "horizon=10",
+                 "steps=3", "val_every=3", "val_samples=4", "threads=1"]
+    root = tmp_path_factory.mktemp("tiny_act")
+    checkpoint = root / "act.pt"
+    train("act", small_bags, make_config("act", "cpu", "visuotactile", overrides=overrides), checkpoint,
+          cache_dir=root / "cache", progress=False, log=lambda *a: None)
+    return checkpoint
 
 
 @pytest.fixture(autouse=True)

@@ -40,6 +40,29 @@ def monitor(tmp_path, topics, duration):
     return proc, out
 
 
+def trigger(service: str, timeout: float = 60.0) -> str:
+    """Call a std_srvs/Trigger service from this process (in an rclpy context of its own); its message."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+    from std_srvs.srv import Trigger
+
+    context = rclpy.Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        caller = rclpy.create_node("test_trigger", context=context)
+        client = caller.create_client(Trigger, service)
+        assert client.wait_for_service(timeout_sec=timeout), f"no {service} service within {timeout} s"
+        future = client.call_async(Trigger.Request())
+        rclpy.spin_until_future_complete(caller, future, SingleThreadedExecutor(context=context), timeout)
+        response = future.result()
+        assert response is not None and response.success, f"{service} failed: {response}"
+        caller.destroy_node()
+        return response.message
+    finally:
+        rclpy.shutdown(context=context)
+
+
 def wait_for(predicate, timeout, what):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

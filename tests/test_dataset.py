@@ -93,6 +93,17 @@ def test_statistics_floor_the_std_of_constant_channels(small_bags, tmp_path):
     assert constant["state"]["std"] == [pytest.approx(STD_FLOOR)] * 4
 
 
+def test_statistics_in_chunks_equal_numpy_on_all_frames(small_bags, tmp_path):
+    episodes = [load_episode(d, SMALL, tmp_path) for d in episode_dirs(small_bags)]
+    stats = normalisation_stats(episodes, max_frames=10**6)  # every frame, in chunks of 64
+    images = np.concatenate([e.images for e in episodes]).astype(np.float64) / 255.0
+    tactile = np.concatenate([e.tactile for e in episodes]).astype(np.float64)
+    for key, array in (("image", images), ("tactile", tactile)):
+        axes = tuple(range(array.ndim - 1))
+        assert stats[key]["mean"] == pytest.approx(array.mean(axis=axes).tolist(), rel=1e-5, abs=1e-7)
+        assert stats[key]["std"] == pytest.approx(np.maximum(array.std(axis=axes), STD_FLOOR).tolist(), rel=1e-4)
+
+
 def test_timestep_sampling_respects_dt_min():
     rng = np.random.default_rng(0)
     for length in (61, 80, 200):

@@ -1,15 +1,11 @@
-"""`vital eval`: the metrics on hand-made trial records, and seeded rollouts that repeat exactly
-whether they run in one process or in workers."""
+"""`vital eval`: the metrics on hand-made trial records, seeded rollouts that repeat exactly
+whether they run in one process or in workers, and videos of chosen trials that leave them unchanged."""
 
+import imageio.v2 as imageio
 import numpy as np
 import pytest
 
 from vital.evaluate import Trial, evaluate, summarize, tangential_strain, wilson_interval
-from vital.train import make_config, train
-
-TINY_ACT = ["cameras=wrist,front", "image_size=32x48", "tactile_size=32x48", "hidden_dim=64",
-            "feedforward_dim=128", "encoder_layers=1", "decoder_layers=1", "heads=4", "horizon=10",
-            "steps=3", "val_every=3", "val_samples=4", "threads=1"]
 
 
 def test_wilson_interval_known_values():
@@ -35,13 +31,27 @@ def test_tangential_strain_is_the_mean_magnitude():
     assert tangential_strain(tactile) == pytest.approx(5.0 / 4)
 
 
-def test_seeded_trials_repeat_in_workers(small_bags, tmp_path):
-    checkpoint = tmp_path / "act.pt"
-    train("act", small_bags, make_config("act", "cpu", "visuotactile", overrides=TINY_ACT), checkpoint,
-          cache_dir=tmp_path / "cache", progress=False, log=lambda *a: None)
-    one = evaluate(checkpoint, "usb_plug", trials=2, workers=1, max_steps=8)
-    two = evaluate(checkpoint, "usb_plug", trials=2, workers=2, max_steps=8)
+def test_seeded_trials_repeat_in_workers(tiny_act):
+    one = evaluate(tiny_act, "usb_plug", trials=2, workers=1, max_steps=8)
+    two = evaluate(tiny_act, "usb_plug", trials=2, workers=2, max_steps=8)
     assert one["per_trial"] == two["per_trial"]
     assert [t["seed"] for t in one["per_trial"]] == [1000, 1001]
     assert all(t["steps"] == 8 and t["reason"] == "step limit" for t in one["per_trial"])
     assert one["pad"] == "test" and one["noise"] == 0.0025
+
+
+def test_a_filmed_trial_has_a_frame_per_step_and_the_same_numbers(tiny_act, tmp_path):
+    plain = evaluate(tiny_act, "usb_plug", trials=2, workers=1, max_steps=6)
+    filmed = evaluate(tiny_act, "usb_plug", trials=2, workers=1, max_steps=6, video_dir=tmp_path, video_seeds=[1001])
+    assert [t["video"] for t in filmed["per_trial"]] == [None, str(tmp_path / "usb_plug_seed1001.mp4")]
+    assert [{**t, "video": None} for t in filmed["per_trial"]] == plain["per_trial"]
+    with imageio.get_reader(filmed["per_trial"][1]["video"]) as video:
+        frames = list(video.iter_data())
+        assert video.get_meta_data()["fps"] == 10
+    # six 240 x 320 cameras in 2 x 3, and a fourth column: the GelSight preview over the caption
+    assert len(frames) == 6 and {f.shape for f in frames} == {(480, 1280, 3)}
+
+
+def test_video_seeds_must_be_trial_seeds(tiny_act, tmp_path):
+    with pytest.raises(ValueError, match=r"video seeds \[999\] are not among the trial seeds 1000..1001"):
+        evaluate(tiny_act, "usb_plug", trials=2, video_dir=tmp_path, video_seeds=[999])

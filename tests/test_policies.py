@@ -144,3 +144,28 @@ def test_overfits_one_demonstration_and_follows_it_in_the_lab(name, steps, thres
     assert max(errors) < tolerance, errors
     moved, demonstrated = obs["ee_pos"] - start, episode.state[8, :3] - episode.state[0, :3]
     assert moved @ demonstrated / (np.linalg.norm(moved) * np.linalg.norm(demonstrated)) > 0.7
+
+
+@pytest.mark.parametrize("name", list(POLICIES))
+def test_training_step_profile_accounts_for_every_stage(name, small_bags, tmp_path):
+    """`vital bench train`'s stages add up to the step and the encoders' share is found: their
+    backward is zero only when no encoder trains (tactile-only with the frozen pretrained one)."""
+    from vital.bench import bench_train
+    from vital.pretrain import make_config as pretrain_config
+    from vital.pretrain import pretrain
+
+    encoders = tmp_path / "encoders.pt"
+    pretrain(small_bags, pretrain_config("cpu", ["steps=1", "val_fraction=0", "n_samples=3", "dt_min=2",
+                                                  "episodes_per_step=1", "image_size=32x48", "tactile_size=32x48"]),
+             encoders, cache_dir=tmp_path / "cache", progress=False, log=lambda *a: None)
+    common = dict(steps=1, overrides=TINY[name] + ["batch_size=2"], cache_dir=tmp_path / "cache")
+    trained = bench_train(small_bags, name, "cpu", "visuotactile", **common)
+    frozen = bench_train(small_bags, name, "cpu", "tactile", encoders=str(encoders), **common)
+    for result in (trained, frozen):
+        assert set(result["stages_ms"]) == {"data", "encoders_forward", "head_forward", "encoders_backward",
+                                            "head_backward", "optimiser"}
+        assert all(v >= 0 for v in result["stages_ms"].values()), result["stages_ms"]
+        assert sum(result["stages_share"].values()) == pytest.approx(1.0)
+        assert result["peak_rss_mb"] > 100
+    assert trained["stages_ms"]["encoders_forward"] > 0 and trained["stages_ms"]["encoders_backward"] > 0
+    assert frozen["stages_ms"]["encoders_forward"] > 0 and frozen["stages_ms"]["encoders_backward"] == 0

@@ -10,24 +10,16 @@ import numpy as np
 
 from ros_procs import monitor, node, stop, wait_for
 from vital import topics as t
-from vital.train import make_config, train
 
-TINY_ACT = ["cameras=wrist,front", "image_size=32x48", "tactile_size=32x48", "hidden_dim=64",
-            "feedforward_dim=128", "encoder_layers=1", "decoder_layers=1", "heads=4", "horizon=10",
-            "steps=3", "val_every=3", "val_samples=4", "threads=1"]
 CAMERAS = ("camera_node", "cameras:=['wrist','front']", "height:=48", "width:=64")
 
 
-def test_policy_drives_the_arm_holds_without_a_camera_and_resumes(small_bags, tmp_path):
-    checkpoint = tmp_path / "act.pt"
-    train("act", small_bags, make_config("act", "cpu", "visuotactile", overrides=TINY_ACT), checkpoint,
-          cache_dir=tmp_path / "cache", progress=False, log=lambda *a: None)
-
+def test_policy_drives_the_arm_holds_without_a_camera_and_resumes(tiny_act, tmp_path):
     sim = node("sim_node", "task:=usb_plug", "seed:=3")
     gelsight = node("gelsight_node")
     cameras = node(*CAMERAS)
     probe, out = monitor(tmp_path, [t.EE_POSE, t.GOAL_POSE], duration=120)
-    policy = node("policy_node", f"policy:={checkpoint}", "noise_std:=0.0025")
+    policy = node("policy_node", f"policy:={tiny_act}", "noise_std:=0.0025")
     log: list[str] = []
     threading.Thread(target=lambda: log.extend(iter(policy.stdout.readline, "")), daemon=True).start()
     said = lambda text: lambda: any(text in line for line in log)  # noqa: E731

@@ -162,9 +162,121 @@ def bench_pretrain(bags, profile: str, steps: int = 10, overrides: list[str] | N
     }
 
 
+def bench_train(bags, policy_name: str, profile: str, modality: str = "visuotactile", steps: int = 5,
+                encoders: str | None = None, overrides: list[str] | None = None, cache_dir=None) -> dict:
+    """Where a training step's time goes, and the process's peak memory.
+
+    Stages (ms per step, mean over ``steps`` after one warm-up step): data (sampling + batch
+    tensors), encoders_forward / encoders_backward (every ResNet-18, timed by module hooks),
+    head_forward / head_backward (the rest: ACT's transformer and CVAE, DP's UNet; losses and
+    normalisation), optimiser (gradient clipping + AdamW step)."""
+    import resource
+
+    import torch
+
+    from .train import make_config, random_picks, setup, windows
+
+    config = make_config(policy_name, profile, modality, encoders, overrides)
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    policy, optimiser, episodes, _ = setup(policy_name, bags, config, cache_dir)
+    policy.train()
+    # Encoder forward: module hooks. Encoder backward: from the gradient reaching an encoder's
+    # output to the last gradient accumulated into its parameters (intervals merged, as DP's
+    # per-camera encoders may interleave).
+    forward_time, backward_spans, started = [0.0], [], {}
+
+    def instrument(encoder) -> None:
+        span: list[float] = []  # this encoder's backward interval in the current step
+
+        def before(module, inputs):
+            started[module] = time.perf_counter()
+
+        def after(module, inputs, output):
+            forward_time[0] += time.perf_counter() - started[module]
+            if output.requires_grad:
+                span[:] = [0.0, 0.0]
+                backward_spans.append(span)
+                output.register_hook(lambda grad: span.__setitem__(0, time.perf_counter()))
+
+        encoder.register_forward_pre_hook(before)
+        encoder.register_forward_hook(after)
+        for p in (p for p in encoder.parameters() if p.requires_grad):
+            p.register_post_accumulate_grad_hook(lambda p: span.__setitem__(1, time.perf_counter()))
+
+    for encoder in [*policy.vision_encoders(), getattr(policy, "tactile_encoder", None)]:
+        if encoder is not None:
+            instrument(encoder)
+
+    stages = {k: [] for k in ("data", "encoders_forward", "head_forward", "encoders_backward", "head_backward",
+                              "optimiser")}
+    for step in range(steps + 1):
+        forward_time[0] = 0.0
+        backward_spans.clear()
+        t0 = time.perf_counter()
+        batch = windows(episodes, random_picks(episodes, config.batch_size, np.random.default_rng(step)), config)
+        t1 = time.perf_counter()
+        loss, _ = policy(batch)
+        t2 = time.perf_counter()
+        forward_encoders = forward_time[0]
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        t3 = time.perf_counter()
+        backward_encoders = _union_length(backward_spans)
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), 10.0)
+        optimiser.step()
+        t4 = time.perf_counter()
+        if step == 0:
+            continue  # warm-up
+        for key, value in (("data", t1 - t0), ("encoders_forward", forward_encoders),
+                           ("head_forward", t2 - t1 - forward_encoders), ("encoders_backward", backward_encoders),
+                           ("head_backward", t3 - t2 - backward_encoders), ("optimiser", t4 - t3)):
+            stages[key].append(1000 * value)
+    ms = {k: float(np.mean(v)) for k, v in stages.items()}
+    total = sum(ms.values())
+    return {"policy": policy_name, "profile": profile, "modality": modality, "batch_size": config.batch_size,
+            "image_size": list(config.image_size), "cameras": len(config.cameras),
+            "threads": torch.get_num_threads(), "steps": steps, "ms_per_step": total,
+            "samples_per_second": 1000 * config.batch_size / total, "stages_ms": ms,
+            "stages_share": {k: v / total for k, v in ms.items()},
+            "parameters": sum(p.numel() for p in policy.parameters()),
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+
+
+def _union_length(spans: list[list[float]]) -> float:
+    """Total length covered by [start, end] intervals."""
+    total, reach = 0.0, -np.inf
+    for start, end in sorted(spans):
+        if end > max(start, reach):
+            total += end - max(start, reach)
+            reach = end
+    return total
+
+
+def _lab_in_real_time(stop, task: str = "usb_plug") -> None:
+    """The load of sim_node + camera_node + gelsight_node: scripted episodes with six cameras and
+    the GelSight, one step per 100 ms, until ``stop`` is set."""
+    from sim_bridge.operators import make_operator
+
+    with Lab(LabConfig(height=240, width=320)) as lab:
+        seed = 0
+        while not stop.is_set():
+            lab.reset(task, seed)
+            operator, info, tick = make_operator(task, seed), {"done": False}, time.monotonic()
+            while not info["done"] and not stop.is_set():
+                _, info = lab.step(operator.act(lab.privileged_state()))
+                tick += 0.1
+                time.sleep(max(0.0, tick - time.monotonic()))
+            seed += 1
+
+
 def bench_policy(path, steps: int = 60, threads: int = 2, task: str = "usb_plug") -> dict:
-    """Inference latency of ``policy.select_action`` per 10 Hz control step, on live lab
-    observations (the time policy_node spends per step; rendering not included)."""
+    """Inference latency of ``policy.select_action`` per 10 Hz control step on live lab
+    observations: alone, and beside the lab running in real time in another process (the load
+    policy_node shares the machine with: physics, six cameras, GelSight). The top-level p50_ms /
+    p95_ms are the latter, the deployment case."""
+    import multiprocessing
+
     import torch
 
     from .train import load_policy
@@ -172,19 +284,35 @@ def bench_policy(path, steps: int = 60, threads: int = 2, task: str = "usb_plug"
     torch.set_num_threads(threads)
     policy = load_policy(path)
     cfg = policy.config
-    times = []
-    with Lab(LabConfig(height=240, width=320, tactile=cfg.uses_tactile)) as lab:
-        obs = lab.reset(task, 0)
-        policy.reset()
-        for _ in range(steps):
-            start = time.perf_counter()
-            goal = policy.select_action(obs)
-            times.append(1000 * (time.perf_counter() - start))
-            obs, info = lab.step(goal)
-            if info["done"]:
-                obs = lab.reset(task, info["step"])
-                policy.reset()
-    times = np.array(times[1:])  # the first call builds lazily
-    return {"policy": policy.name, "modality": cfg.modality, "threads": threads, "steps": len(times),
-            "p50_ms": float(np.percentile(times, 50)), "p95_ms": float(np.percentile(times, 95)),
-            "max_ms": float(times.max())}
+
+    def measure() -> dict:
+        times = []
+        with Lab(LabConfig(height=240, width=320, tactile=cfg.uses_tactile)) as lab:
+            obs = lab.reset(task, 0)
+            policy.reset()
+            for _ in range(steps + 1):
+                start = time.perf_counter()
+                goal = policy.select_action(obs)
+                times.append(1000 * (time.perf_counter() - start))
+                obs, info = lab.step(goal)
+                if info["done"]:
+                    obs = lab.reset(task, info["step"])
+                    policy.reset()
+        times = np.array(times[1:])  # the first call builds lazily
+        return {"p50_ms": float(np.percentile(times, 50)), "p95_ms": float(np.percentile(times, 95)),
+                "max_ms": float(times.max())}
+
+    alone = measure()
+    context = multiprocessing.get_context("spawn")
+    stop = context.Event()
+    load = context.Process(target=_lab_in_real_time, args=(stop, task), daemon=True)
+    load.start()
+    time.sleep(5.0)  # let the load process import and start rendering
+    try:
+        beside = measure()
+    finally:
+        stop.set()
+        load.join(30)
+    return {"policy": policy.name, "modality": cfg.modality, "threads": threads, "steps": steps,
+            "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", ""), **beside, "alone": alone,
+            "beside_lab": beside}

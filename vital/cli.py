@@ -13,9 +13,11 @@ def _print_json(obj: dict) -> None:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from .demo import run_demo
+    from .demo import end_to_end, run_demo
 
     run_demo(Path(args.out), tasks=args.task, seed=args.seed)
+    if not args.scripted_only:
+        end_to_end(Path(args.out), episodes=args.episodes, trials=args.trials)
     return 0
 
 
@@ -112,6 +114,21 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_train(args: argparse.Namespace) -> int:
+    from .bench import bench_train
+
+    result = bench_train(Path(args.bags), args.policy, args.profile, args.modality, steps=args.steps,
+                         encoders=None if args.encoders == "none" else args.encoders, overrides=args.set,
+                         cache_dir=Path(args.cache) if args.cache else None)
+    if args.json:
+        _print_json(result)
+    else:
+        stages = ", ".join(f"{k} {v:.0f} ms" for k, v in result["stages_ms"].items())
+        print(f"{args.policy} {args.profile}: {result['ms_per_step']:.0f} ms per step ({stages}); "
+              f"{result['samples_per_second']:.1f} samples/s, peak RSS {result['peak_rss_mb']:.0f} MB")
+    return 0
+
+
 def _cmd_bench_policy(args: argparse.Namespace) -> int:
     from .bench import bench_policy
 
@@ -126,14 +143,43 @@ def _cmd_bench_policy(args: argparse.Namespace) -> int:
 def _cmd_eval(args: argparse.Namespace) -> int:
     from .evaluate import evaluate
 
+    try:
+        video_seeds = [int(seed) for seed in args.video_seeds.split(",")] if args.video_seeds else None
+    except ValueError:
+        raise ValueError(f"--video-seeds takes trial seeds separated by commas (1000,1003), got {args.video_seeds!r}") from None
     result = evaluate(Path(args.policy), args.task, trials=args.trials, noise=args.noise, pad=args.pad,
-                      first_seed=args.first_seed, workers=args.workers)
+                      first_seed=args.first_seed, workers=args.workers,
+                      video_dir=Path(args.video) if args.video else None, video_seeds=video_seeds)
     if args.json:
         _print_json(result)
     else:
         low, high = result["wilson_95"]
         print(f"{args.task}: success {result['success_rate']:.2f} [{low:.2f}, {high:.2f}] over {result['trials']} "
               f"trials, mean length {result['mean_episode_length']:.0f}, strain median {result['strain_median']:.3f} px")
+        for trial in result["per_trial"]:
+            if trial["video"]:
+                print(f"seed {trial['seed']}: {trial['video']}")
+    return 0
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    import shlex
+
+    from .reproduce import cells, reproduce
+
+    split = lambda text: [x for x in text.split(",") if x]  # noqa: E731
+    grid = cells(split(args.policies), split(args.modalities), split(args.encoders))
+    command = "vital " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    results = reproduce(args.task, args.profile, bags=Path(args.bags), runs=Path(args.runs) if args.runs else None,
+                        docs=Path(args.docs), episodes=args.episodes, trials=args.trials, noise=args.noise,
+                        pad=args.pad, max_steps=args.max_steps, workers=args.workers, grid=grid,
+                        pretrain_overrides=args.pretrain_set, train_overrides=args.train_set,
+                        cache_dir=Path(args.cache) if args.cache else None, command=command)
+    for name, result in results.items():
+        low, high = result["wilson_95"]
+        print(f"{name:28s} success {result['success_rate']:.2f} [{low:.2f}, {high:.2f}], "
+              f"strain median {result['strain_median']:.3f} px")
+    print(f"report: {Path(args.docs) / f'{args.task}_{args.profile}.md'}")
     return 0
 
 
@@ -177,8 +223,31 @@ def _add_learning_commands(sub, bench_sub) -> None:
     ev.add_argument("--pad", choices=["train", "test"], default="test")
     ev.add_argument("--first-seed", type=int, default=1000, help="trial seeds start here (demos use 0..)")
     ev.add_argument("--workers", type=int, default=2)
+    ev.add_argument("--video", metavar="DIR", help="film chosen trials: MP4s of the six cameras and the GelSight here")
+    ev.add_argument("--video-seeds", metavar="SEEDS", help="trial seeds to film, e.g. 1000,1003 (default: the first trial's)")
     ev.add_argument("--json", action="store_true")
     ev.set_defaults(func=_cmd_eval)
+
+    rep = sub.add_parser("reproduce", help="the paper's grid for one task: demos, pretraining, ACT + DP x "
+                         "modalities x encoders, evaluation, docs/results/<task>_<profile>.md (resumable)")
+    rep.add_argument("--task", type=_task, required=True)
+    rep.add_argument("--profile", choices=["cpu", "paper"], default="cpu")
+    rep.add_argument("--bags", default="bags", help="demos are reused from / collected into BAGS/<task>")
+    rep.add_argument("--episodes", type=int, default=100, help="demonstrations to have (paper: 100)")
+    rep.add_argument("--runs", help="checkpoints and per-cell results (default runs/reproduce/<task>_<profile>)")
+    rep.add_argument("--docs", default="docs/results", help="where the report, its JSON and its chart go")
+    rep.add_argument("--policies", default="act,diffusion")
+    rep.add_argument("--modalities", default="vision,visuotactile,tactile")
+    rep.add_argument("--encoders", default="random,vital")
+    rep.add_argument("--trials", type=int, default=20)
+    rep.add_argument("--noise", type=float, default=0.0025)
+    rep.add_argument("--pad", choices=["train", "test"], default="test")
+    rep.add_argument("--max-steps", type=int, default=300)
+    rep.add_argument("--workers", type=int, default=2, help="evaluation worker processes")
+    rep.add_argument("--pretrain-set", action="append", metavar="KEY=VALUE", help="override a pretraining value")
+    rep.add_argument("--train-set", action="append", metavar="KEY=VALUE", help="override a policy value in every cell; act:KEY=VALUE or diffusion:KEY=VALUE for one policy")
+    rep.add_argument("--cache")
+    rep.set_defaults(func=_cmd_reproduce)
 
     pol = bench_sub.add_parser("policy", help="inference latency per control step of a trained policy")
     pol.add_argument("--policy", required=True, help="policy checkpoint")
@@ -186,6 +255,18 @@ def _add_learning_commands(sub, bench_sub) -> None:
     pol.add_argument("--threads", type=int, default=2)
     pol.add_argument("--json", action="store_true")
     pol.set_defaults(func=_cmd_bench_policy)
+
+    btr = bench_sub.add_parser("train", help="a policy's training step split into stages, samples/s, peak memory")
+    btr.add_argument("policy", choices=["act", "diffusion"])
+    btr.add_argument("--bags", required=True)
+    btr.add_argument("--profile", choices=["cpu", "paper"], default="cpu")
+    btr.add_argument("--modality", choices=["vision", "visuotactile", "tactile"], default="visuotactile")
+    btr.add_argument("--encoders", default="none")
+    btr.add_argument("--steps", type=int, default=5, help="timed steps (after one warm-up step)")
+    btr.add_argument("--set", action="append", metavar="KEY=VALUE")
+    btr.add_argument("--cache")
+    btr.add_argument("--json", action="store_true")
+    btr.set_defaults(func=_cmd_bench_train)
 
     bench = bench_sub.add_parser("pretrain", help="pretraining images/s, peak memory, dataloader samples/s")
     bench.add_argument("--bags", required=True)
@@ -296,10 +377,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="vital", description="VITaL Lab: visuo-tactile imitation learning.")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    demo = sub.add_parser("demo", help="scripted operator through each task: contact sheets and videos")
+    demo = sub.add_parser("demo", help="scripted operator through each task (contact sheets, videos), then the "
+                          "pipeline end to end on a few demos: pretrain, train, evaluate, print the table")
     demo.add_argument("--out", default="runs/demo", help="output folder (default: runs/demo)")
     demo.add_argument("--task", type=_task, action="append", help="task (repeatable; default: all)")
     demo.add_argument("--seed", type=int, default=0, help="episode seed (default: 0)")
+    demo.add_argument("--scripted-only", action="store_true", help="only the scripted episodes, no learning")
+    demo.add_argument("--episodes", type=int, default=10, help="demos collected for the end-to-end run")
+    demo.add_argument("--trials", type=int, default=4, help="evaluation trials of the end-to-end run")
     demo.set_defaults(func=_cmd_demo)
 
     figure = sub.add_parser("figure", help="figures from the simulated lab")

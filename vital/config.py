@@ -63,3 +63,12 @@ def from_json(cls, text: str):
         if isinstance(value, list) and typing.get_origin(hints.get(key)) is tuple:
             values[key] = tuple(value)
     return cls(**values)
+
+
+RUN_FIELDS = ("steps", "val_every", "threads")  # may differ between a run and its resumption
+
+
+def resumable(config_json: str) -> dict:
+    """The parts of a config that a resumed run must share: all but how long, how often it
+    validates and how many threads it uses."""
+    return {k: v for k, v in json.loads(config_json).items() if k not in RUN_FIELDS}

@@ -258,21 +258,29 @@ def split_episodes(episodes: list[Episode], val_fraction: float = 0.2, seed: int
 
 
 def normalisation_stats(episodes: list[Episode], max_frames: int = 2000, seed: int = 0) -> dict[str, dict]:
-    """Per-channel mean and std (floored at STD_FLOOR) of images (0..1), tactile, state and goal."""
+    """Per-channel mean and std (floored at STD_FLOOR) of images (0..1), tactile, state and goal;
+    images and tactile maps from up to ``max_frames`` random frames, accumulated a chunk at a time
+    (2000 frames of six 240 x 320 cameras would take 11 GB as one float array)."""
     rng = np.random.default_rng(seed)
     frames = [(e, i) for e in episodes for i in range(len(e))]
     picks = [frames[k] for k in rng.choice(len(frames), min(max_frames, len(frames)), replace=False)]
-    images = np.stack([e.images[i] for e, i in picks]).astype(np.float32) / 255.0
-    tactile = np.stack([e.tactile[i] for e, i in picks]).astype(np.float32)
-    state = np.concatenate([e.state for e in episodes])
-    goal = np.concatenate([e.goal for e in episodes])
+    chunks = [picks[k:k + 64] for k in range(0, len(picks), 64)]
+    images = (np.stack([e.images[i] for e, i in chunk]) for chunk in chunks)
+    tactile = (np.stack([e.tactile[i] for e, i in chunk]) for chunk in chunks)
+    return {"image": _channel_stats(images, scale=1 / 255.0), "tactile": _channel_stats(tactile),
+            "state": _channel_stats([np.concatenate([e.state for e in episodes])]),
+            "goal": _channel_stats([np.concatenate([e.goal for e in episodes])])}
 
-    def stats(array, axes):
-        return {"mean": array.mean(axis=axes).astype(np.float32).tolist(),
-                "std": np.maximum(array.std(axis=axes), STD_FLOOR).astype(np.float32).tolist()}
 
-    return {"image": stats(images, (0, 1, 2, 3)), "tactile": stats(tactile, (0, 1, 2)),
-            "state": stats(state, 0), "goal": stats(goal, 0)}
+def _channel_stats(arrays, scale: float = 1.0) -> dict[str, list[float]]:
+    """Mean and std over every axis but the last of a stream of arrays, summed in float64."""
+    count, total, squares = 0, 0.0, 0.0
+    for array in arrays:
+        x = array.reshape(-1, array.shape[-1]).astype(np.float64) * scale
+        count, total, squares = count + len(x), total + x.sum(axis=0), squares + np.square(x).sum(axis=0)
+    mean = total / count
+    std = np.sqrt(np.maximum(squares / count - mean ** 2, 0.0))
+    return {"mean": mean.astype(np.float32).tolist(), "std": np.maximum(std, STD_FLOOR).astype(np.float32).tolist()}
 
 
 def sample_timesteps(length: int, n: int, dt_min: int, rng: np.random.Generator, name: str = "episode") -> np.ndarray:

@@ -1,7 +1,10 @@
-"""`vital demo`: the scripted operator through each task, as pictures people can look at.
+"""`vital demo`: the lab and the whole pipeline, in minutes, on the embedded default.
 
-For each task: a contact sheet PNG (six cameras across, key moments down) and an MP4 of the six
-cameras tiled 2 x 3, under the output folder, plus summary.json with each episode's outcome.
+1. the scripted operator through each task: for each a contact sheet PNG (six cameras across, key
+   moments down) and an MP4 of the six cameras tiled 2 x 3, plus summary.json with the outcomes;
+2. end to end (``end_to_end``): collect a few usb_plug demos, VITaL-pretrain the encoders, train
+   one policy (ACT, visuo-tactile, on the pretrained encoders), evaluate a few trials with the
+   paper's protocol and print the table: `vital reproduce` on a one-cell grid with short runs.
 """
 
 from __future__ import annotations
@@ -20,10 +23,11 @@ from sim_bridge.tasks import TASKS
 
 
 def tile(images: dict[str, np.ndarray], columns: int = 3, label: str = "") -> np.ndarray:
-    """Camera images tiled in camera order, each captioned with its name."""
+    """Images of one size (camera images, in camera order) tiled row by row in the dict's order,
+    each captioned with its name; ``label`` along the bottom."""
     frames = []
-    for name in CAMERA_NAMES:
-        frame = images[name].copy()
+    for name, image in images.items():
+        frame = image.copy()
         cv2.putText(frame, name, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
         frames.append(frame)
     rows = [np.hstack(frames[i:i + columns]) for i in range(0, len(frames), columns)]
@@ -58,3 +62,22 @@ def run_demo(out: Path, tasks: list[str] | None = None, seed: int = 0, moments: 
                   f"{'success' if result['success'] else 'failure'} ({result['reason']}) -> {video_path}")
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+# Short runs of the cpu profile, so that the demo ends in minutes; `vital reproduce` uses the
+# profile's own lengths.
+DEMO_PRETRAIN = ["steps=300", "val_every=100"]
+DEMO_TRAIN = ["steps=1000", "val_every=250"]
+
+
+def end_to_end(out: Path, episodes: int = 10, trials: int = 4) -> dict:
+    """The pipeline on ``episodes`` demos under out/bags, results under out/grid, the report in out/."""
+    from .reproduce import Cell, report_table, reproduce
+
+    results = reproduce("usb_plug", "cpu", bags=out / "bags", runs=out / "grid", docs=out, episodes=episodes,
+                        trials=trials, grid=[Cell("act", "visuotactile", "vital")],
+                        pretrain_overrides=DEMO_PRETRAIN, train_overrides=DEMO_TRAIN,
+                        command=f"vital demo --out {out}  (end to end: {episodes} demos, {trials} trials)")
+    print(report_table("usb_plug", results))
+    print(f"report: {out / 'usb_plug_cpu.md'}")
+    return results

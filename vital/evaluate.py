@@ -5,11 +5,14 @@ Gaussian noise (paper: std 2.5 mm on the position) every 10 Hz step until succes
 unrecoverable state or the step limit (300). Reported: success rate with a Wilson 95% interval,
 failure reasons, mean episode length and the force metric (per trial the mean absolute tangential
 strain per step, |(strain_x, strain_y)| averaged over the GelSight map; the median over trials).
-Trials run in worker processes; the same seeds give the same numbers.
+Camera frames pass through the recorder's JPEG first, as in the training data and on the ROS path.
+Trials run in worker processes; the same seeds give the same numbers. Chosen trials can also be
+filmed (`TrialVideo`); filming leaves their numbers unchanged.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import multiprocessing
 from collections import Counter
@@ -29,6 +32,7 @@ class Trial:
     reason: str
     steps: int
     strain: float  # mean over steps of the map's mean |tangential strain| (px)
+    video: str | None = None  # the trial's MP4, when filmed
 
 
 def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float, float]:
@@ -46,13 +50,59 @@ def tangential_strain(tactile: np.ndarray) -> float:
     return float(np.hypot(tactile[..., 1], tactile[..., 2]).mean())
 
 
+class TrialVideo:
+    """An MP4 of one trial at the control rate (10 fps, libx264), a frame per step: the six cameras
+    tiled 2 x 3 and a fourth column with the GelSight LAB preview (resized to one tile) above a
+    caption (task, seed, step; on the last frame the outcome and its reason).
+
+    The frames come from a camera rig of their own, rendered from the lab's state after each step,
+    so the lab, and what the policy sees, are the same as without a video."""
+
+    def __init__(self, path: str, lab, task: str, seed: int) -> None:
+        import imageio.v2 as imageio
+
+        from sim_bridge.cameras import CameraRig
+
+        self.lab, self.task, self.seed = lab, task, seed
+        self.cameras = CameraRig(lab.model, lab.config.height, lab.config.width)
+        self.writer = imageio.get_writer(path, fps=lab.config.control_hz, codec="libx264", quality=6,
+                                         macro_block_size=8)
+
+    def add(self, obs: dict, info: dict) -> None:
+        import cv2
+
+        from sim_bridge.gelsight import lab_preview
+
+        from .demo import tile
+
+        height, width = self.lab.config.height, self.lab.config.width
+        preview = cv2.resize(lab_preview(obs["tactile"]), (width, height), interpolation=cv2.INTER_AREA)
+        caption = np.zeros_like(preview)
+        lines = [self.task, f"seed {self.seed}", f"step {info['step']}"]
+        if info["done"]:
+            lines += ["success" if info["success"] else "unrecoverable" if info["unrecoverable"] else "failure",
+                      info["reason"]]
+        for i, line in enumerate(lines):
+            cv2.putText(caption, line, (10, 40 + 30 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 0), 1, cv2.LINE_AA)
+        self.writer.append_data(np.hstack([tile(self.cameras.render_all(self.lab.data)),
+                                           tile({"gelsight": preview, "": caption}, columns=1)]))
+
+    def __enter__(self) -> TrialVideo:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.writer.close()
+        self.cameras.close()
+
+
 def run_trial(policy_path: str, task: str, seed: int, noise: float = 0.0025, pad: str = "test",
-              max_steps: int = 300) -> Trial:
-    """One seeded rollout of the policy in a fresh lab."""
+              max_steps: int = 300, video: str | None = None) -> Trial:
+    """One seeded rollout of the policy in a fresh lab; with ``video`` (a path) also its MP4."""
     import torch
 
     from sim_bridge import Lab, LabConfig
 
+    from .messages import as_recorded
     from .train import load_policy
 
     torch.set_num_threads(1)
@@ -64,13 +114,18 @@ def run_trial(policy_path: str, task: str, seed: int, noise: float = 0.0025, pad
         obs = lab.reset(task, seed, pad=pad)
         policy.reset()
         info = {"done": False}
-        while not info["done"]:
-            goal = np.array(policy.select_action(obs), dtype=float)
-            goal[:3] += rng.normal(0.0, noise, 3) if noise > 0 else 0.0
-            obs, info = lab.step(goal)
-            strains.append(tangential_strain(obs["tactile"]))
+        with TrialVideo(video, lab, task, seed) if video else contextlib.nullcontext() as film:
+            while not info["done"]:
+                if cfg.uses_vision:  # the cameras as recorded: training data and policy_node see JPEG
+                    obs = {**obs, "images": {name: as_recorded(rgb) for name, rgb in obs["images"].items()}}
+                goal = np.array(policy.select_action(obs), dtype=float)
+                goal[:3] += rng.normal(0.0, noise, 3) if noise > 0 else 0.0
+                obs, info = lab.step(goal)
+                strains.append(tangential_strain(obs["tactile"]))
+                if film:
+                    film.add(obs, info)
     return Trial(seed, bool(info["success"]), bool(info["unrecoverable"]), info["reason"], int(info["step"]),
-                 float(np.mean(strains)))
+                 float(np.mean(strains)), video)
 
 
 def summarize(trials: list[Trial]) -> dict:
@@ -91,14 +146,32 @@ def _trial(args) -> Trial:
     return run_trial(*args)
 
 
+def video_paths(video_dir: Path | None, video_seeds, task: str, seeds: range) -> dict[int, str]:
+    """Seed -> MP4 path of the trials to film: ``video_seeds`` (default: the first trial's seed)."""
+    if video_dir is None:
+        if video_seeds is not None:
+            raise ValueError("video seeds were given without a video folder to write them to")
+        return {}
+    chosen = sorted(set(video_seeds) if video_seeds is not None else set(seeds[:1]))
+    unknown = [s for s in chosen if s not in seeds]
+    if unknown:
+        raise ValueError(f"video seeds {unknown} are not among the trial seeds {seeds.start}..{seeds.stop - 1}")
+    Path(video_dir).mkdir(parents=True, exist_ok=True)
+    return {s: str(Path(video_dir) / f"{task}_seed{s}.mp4") for s in chosen}
+
+
 def evaluate(policy_path: Path, task: str, trials: int = 20, noise: float = 0.0025, pad: str = "test",
-             first_seed: int = 1000, workers: int = 2, max_steps: int = 300) -> dict:
+             first_seed: int = 1000, workers: int = 2, max_steps: int = 300, video_dir: Path | None = None,
+             video_seeds=None) -> dict:
     """``trials`` rollouts with seeds first_seed, first_seed + 1, ... (distinct from the demos'
-    seeds by default), in ``workers`` processes."""
+    seeds by default), in ``workers`` processes. With ``video_dir``, the trials whose seeds are in
+    ``video_seeds`` (default: the first trial's) are also filmed there as <task>_seed<seed>.mp4."""
     from .train import load_policy
 
     policy = load_policy(policy_path)  # a clear error before any worker starts
-    jobs = [(str(policy_path), task, first_seed + i, noise, pad, max_steps) for i in range(trials)]
+    seeds = range(first_seed, first_seed + trials)
+    videos = video_paths(video_dir, video_seeds, task, seeds)
+    jobs = [(str(policy_path), task, seed, noise, pad, max_steps, videos.get(seed)) for seed in seeds]
     if workers > 1:
         with multiprocessing.get_context("spawn").Pool(workers) as pool:
             results = pool.map(_trial, jobs)

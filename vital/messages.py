@@ -92,11 +92,21 @@ def image(ns: int, frame_id: str, array: np.ndarray, encoding: str) -> bytes:
         step=width * channels * array.itemsize, data=array.view(np.uint8).reshape(-1)))
 
 
-def compressed_image(ns: int, frame_id: str, rgb: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
-    """sensor_msgs/CompressedImage: JPEG of an RGB uint8 image (image_transport's ``format`` string)."""
+def _jpeg(rgb: np.ndarray, quality: int = JPEG_QUALITY) -> np.ndarray:
     ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
     if not ok:
         raise ValueError(f"JPEG encoding failed for an image of shape {rgb.shape}")
+    return jpeg
+
+
+def as_recorded(rgb: np.ndarray) -> np.ndarray:
+    """A camera frame as the recorded / published JPEG decodes: what policies are trained on."""
+    return cv2.cvtColor(cv2.imdecode(_jpeg(rgb), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+
+
+def compressed_image(ns: int, frame_id: str, rgb: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
+    """sensor_msgs/CompressedImage: JPEG of an RGB uint8 image (image_transport's ``format`` string)."""
+    jpeg = _jpeg(rgb, quality)
     return serialize(_T["sensor_msgs/msg/CompressedImage"](
         header=header(ns, frame_id), format="rgb8; jpeg compressed bgr8", data=jpeg.reshape(-1)))
 

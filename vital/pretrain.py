@@ -30,7 +30,7 @@ import torch.nn.functional as F
 from torch import nn
 from tqdm import tqdm
 
-from .config import from_json, to_json, with_overrides
+from .config import from_json, resumable, to_json, with_overrides
 from .dataset import Episode, Preprocessing, load_episodes, normalisation_stats, sample_timesteps, split_episodes
 from .encoders import FEATURE_DIM, ResNet18, load_torchvision_weights
 from .features import CAMERA_NAMES, POSITION_DIM
@@ -263,10 +263,6 @@ def build_model(config: PretrainConfig) -> VitalModel:
 
 # --- training ------------------------------------------------------------------------------------
 
-def _resumable(config_json: str) -> dict:
-    """The parts of a config that a resumed run must share (the step count may grow)."""
-    return {k: v for k, v in json.loads(config_json).items() if k not in ("steps", "val_every")}
-
 
 @dataclass
 class Distributed:
@@ -319,7 +315,7 @@ def pretrain(bags: Path, config: PretrainConfig, out: Path, cache_dir: Path | No
     start, history, metrics = 0, [], {}
     if resume_path.is_file():
         state = torch.load(resume_path, map_location="cpu", weights_only=True)
-        if _resumable(state["config"]) != _resumable(to_json(config)):
+        if resumable(state["config"]) != resumable(to_json(config)):
             raise ValueError(f"{resume_path} was made with another configuration (only steps may change); "
                              "delete it or use the same one")
         model.load_state_dict(state["model"])

@@ -23,7 +23,7 @@ import torch
 from diffusers.optimization import get_constant_schedule_with_warmup, get_cosine_schedule_with_warmup
 from tqdm import tqdm
 
-from .config import from_json, to_json, with_overrides
+from .config import from_json, resumable, to_json, with_overrides
 from .dataset import Episode, Preprocessing, load_episodes, normalisation_stats, split_episodes
 from .policies import PROFILES, Policy, policy_class
 from .pretrain import Distributed
@@ -132,6 +132,25 @@ def validate(policy: Policy, episodes: list[Episode], picks, config, chunk: int 
     return sum(losses) / len(picks)
 
 
+def setup(policy_name: str, bags: Path, config, cache_dir: Path | None = None):
+    """(policy, optimiser, train episodes, validation episodes) of a fresh training run."""
+    episodes = load_episodes(bags, Preprocessing.of(config), cache_dir)
+    train_eps, val_eps = split_episodes(episodes, config.val_fraction, config.split_seed)
+    torch.manual_seed(config.seed)
+    policy = policy_class(policy_name)(config, policy_stats(train_eps, config.horizon, config.seed))
+    if config.encoders:
+        policy.load_pretrained(config.encoders)
+    optimiser = torch.optim.AdamW(policy.optim_groups(), weight_decay=config.weight_decay)
+    return policy, optimiser, train_eps, val_eps
+
+
+def optimiser_step(policy: Policy, optimiser, loss: torch.Tensor) -> None:
+    optimiser.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(policy.parameters(), 10.0)
+    optimiser.step()
+
+
 def train(policy_name: str, bags: Path, config, out: Path, cache_dir: Path | None = None,
           progress: bool = True, log=print) -> dict:
     """Train (or resume) a policy; returns its metrics (also stored in the checkpoint)."""
@@ -143,16 +162,9 @@ def train(policy_name: str, bags: Path, config, out: Path, cache_dir: Path | Non
         torch.set_num_threads(config.threads)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    episodes = load_episodes(bags, Preprocessing.of(config), cache_dir)
-    train_eps, val_eps = split_episodes(episodes, config.val_fraction, config.split_seed)
-    stats = policy_stats(train_eps, config.horizon, config.seed)
-    torch.manual_seed(config.seed)
-    policy = cls(config, stats)
-    if config.encoders:
-        policy.load_pretrained(config.encoders)
+    policy, optimiser, train_eps, val_eps = setup(policy_name, bags, config, cache_dir)
     log(f"training {cls.name} ({config.modality}, encoders: {config.encoders or 'random'}) on "
         f"{len(train_eps)} demonstrations, validating on {len(val_eps)}")
-    optimiser = torch.optim.AdamW(policy.optim_groups(), weight_decay=config.weight_decay)
     warmup = getattr(config, "warmup_steps", 0)
     schedule = (get_cosine_schedule_with_warmup(optimiser, warmup, config.steps) if cls.name == "diffusion"
                 else get_constant_schedule_with_warmup(optimiser, warmup))
@@ -166,8 +178,9 @@ def train(policy_name: str, bags: Path, config, out: Path, cache_dir: Path | Non
     start, best, metrics = 0, float("inf"), {}
     if resume_path.is_file():
         state = torch.load(resume_path, map_location="cpu", weights_only=True)
-        if json.loads(state["config"]) | {"steps": 0} != json.loads(to_json(config)) | {"steps": 0}:
-            raise ValueError(f"{resume_path} was made with another configuration (only steps may change)")
+        if resumable(state["config"]) != resumable(to_json(config)):
+            raise ValueError(f"{resume_path} was made with another configuration (only steps, val_every and "
+                             "threads may change)")
         policy.load_state_dict(state["weights"])
         optimiser.load_state_dict(state["optimiser"])
         schedule.load_state_dict(state["schedule"])
@@ -199,10 +212,7 @@ def train(policy_name: str, bags: Path, config, out: Path, cache_dir: Path | Non
         rng = np.random.default_rng([config.seed, step])
         picks = random_picks(train_eps, config.batch_size, rng)[dist.rank::dist.world]
         loss, info = wrapped(windows(train_eps, picks, config))
-        optimiser.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(policy.parameters(), 10.0)
-        optimiser.step()
+        optimiser_step(policy, optimiser, loss)
         schedule.step()
         if ema is not None:
             ema.update_parameters(policy)

@@ -6,11 +6,14 @@ teleop_node. Goals get optional Gaussian noise (``noise_std``, m; the paper's ev
 are clamped to the workspace and gripper range, and are never NaN. When a needed stream is missing
 or older than ``stale_after`` s the node holds the current pose, warns once, and resumes when the
 data returns. ``~/reset`` (std_srvs/Trigger) starts a new episode (clears ensembling / queues).
+With ``observation_log`` (a folder), each policy step is saved there as step_NNNN.npz: what the
+policy was given and returned, and which messages that came from (for tests and debugging).
 """
 
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -36,6 +39,7 @@ class PolicyNode(Node):
         self.declare_parameter("stale_after", 0.3)
         self.declare_parameter("seed", 0)
         self.declare_parameter("threads", 2)
+        self.declare_parameter("observation_log", "")
         p = lambda name: self.get_parameter(name).value  # noqa: E731
         if not p("policy"):
             raise ValueError("policy_node: the policy parameter (a `vital train` checkpoint) is required")
@@ -47,6 +51,10 @@ class PolicyNode(Node):
         cfg = self.policy.config
         self.noise_std, self.stale_after = p("noise_std"), p("stale_after")
         self.rng = np.random.default_rng(p("seed"))
+        self.observation_log = Path(p("observation_log")) if p("observation_log") else None
+        if self.observation_log:
+            self.observation_log.mkdir(parents=True, exist_ok=True)
+        self.logged_steps = 0
         workspace = LabConfig()
         self.low = np.array([*workspace.workspace_low, 0.0])
         self.high = np.array([*workspace.workspace_high, GRIPPER_MAX])
@@ -82,14 +90,9 @@ class PolicyNode(Node):
                 if topic not in self.latest or now - self.latest[topic][0] > self.stale_after]
 
     def _observation(self) -> dict:
-        state = self._observation_state()
-        obs = {"ee_pos": state[:3], "gripper_width": float(state[3])}
         cfg = self.policy.config
-        if cfg.uses_vision:
-            obs["images"] = {c: msg.compressed_to_array(self.latest[t.camera_compressed(c)][1]) for c in cfg.cameras}
-        if cfg.uses_tactile:
-            obs["tactile"] = msg.image_to_array(self.latest[t.TACTILE_STRAIN][1])
-        return obs
+        latest = {topic: message for topic, (_, message) in self.latest.items()}
+        return lm.observation_from_messages(latest, cfg.cameras if cfg.uses_vision else (), cfg.uses_tactile)
 
     def _step(self) -> None:
         missing = self._missing()
@@ -103,22 +106,39 @@ class PolicyNode(Node):
         if self.holding:
             self.get_logger().info("every sensor stream is live; resuming the policy")
             self.holding, self._reported = False, []
-        goal = np.asarray(self.policy.select_action(self._observation()), dtype=float)
+        obs = self._observation()
+        action = np.asarray(self.policy.select_action(obs), dtype=float)
+        goal = action.copy()
         if self.noise_std > 0:
             goal[:3] += self.rng.normal(0.0, self.noise_std, 3)
         if not np.all(np.isfinite(goal)):
             self.get_logger().error(f"policy produced a non-finite goal {goal.tolist()}; holding", throttle_duration_sec=1.0)
             goal = self._observation_state()
-        self._publish(goal)
+        goal_ns = self._publish(goal)
+        if self.observation_log:
+            self._log_step(obs, action, goal_ns)
 
     def _observation_state(self) -> np.ndarray:
-        pose, fingers = self.latest[t.EE_POSE][1], self.latest[t.GRIPPER_STATES][1]
-        return np.array([*msg.pose_position(pose), float(np.sum(fingers.position))])
+        obs = lm.observation_from_messages({topic: self.latest[topic][1] for topic in (t.EE_POSE, t.GRIPPER_STATES)})
+        return np.array([*obs["ee_pos"], obs["gripper_width"]])
 
-    def _publish(self, goal: np.ndarray) -> None:
-        goal = np.clip(goal, self.low, self.high)
-        for topic, data in lm.goal_messages(now_ns(self), goal):
+    def _publish(self, goal: np.ndarray) -> int:
+        """The goal, clamped, on the goal topics; returns its stamp."""
+        ns = now_ns(self)
+        for topic, data in lm.goal_messages(ns, np.clip(goal, self.low, self.high)):
             self.out[topic].publish(data)
+        return ns
+
+    def _log_step(self, obs: dict, action: np.ndarray, goal_ns: int) -> None:
+        """step_NNNN.npz: the observation as decoded (images as image_<camera>), the header stamps of
+        the messages it came from (stamps_ns, in the order of streams), the policy's action before
+        noise and clamping, and the stamp of the goal published for it."""
+        arrays = {key: value for key, value in obs.items() if key != "images"}
+        images = {f"image_{camera}": image for camera, image in obs.get("images", {}).items()}
+        stamps = [msg.stamp_ns(self.latest[topic][1].header) for topic in self.streams]
+        np.savez(self.observation_log / f"step_{self.logged_steps:04d}.npz", **arrays, **images, action=action,
+                 goal_stamp_ns=goal_ns, streams=np.array(self.streams), stamps_ns=np.array(stamps))
+        self.logged_steps += 1
 
 
 def main(args=None) -> int:

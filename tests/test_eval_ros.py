@@ -1,0 +1,57 @@
+"""The ROS graph acts as the in-process evaluation does: driven over real DDS by sim_node, camera_node
+and gelsight_node, policy_node publishes the goals that the same checkpoint's ``select_action`` gives
+in-process for the same observations, decoded from the recorded messages by the one function that
+policy_node uses (vital.lab_messages.observation_from_messages)."""
+
+import numpy as np
+
+from ros_procs import node, stop, trigger, wait_for
+from sim_bridge import LabConfig
+from sim_bridge.lab import GRIPPER_MAX
+from vital import bags
+from vital import lab_messages as lm
+from vital import messages as msg
+from vital import topics as t
+from vital.train import load_policy
+
+CAMERAS = ("wrist", "front")  # the tiny_act checkpoint's
+STEPS = 20  # policy steps to compare
+
+
+def test_policy_node_publishes_the_in_process_policys_goals_for_the_same_observations(tiny_act, tmp_path):
+    observed = [t.EE_POSE, t.GRIPPER_STATES, *(t.camera_compressed(c) for c in CAMERAS), t.TACTILE_STRAIN]
+    recorded_topics = ",".join(f"'{topic}'" for topic in [*observed, t.GOAL_POSE])
+    sim = node("sim_node", "task:=usb_plug", "seed:=3")
+    gelsight = node("gelsight_node", "publish_preview:=false")
+    cameras = node("camera_node", f"cameras:={list(CAMERAS)}", "height:=48", "width:=64", "publish_raw:=false")
+    recorder = node("recorder_node", f"out:={tmp_path / 'bags'}", f"topics:=[{recorded_topics}]")
+    trigger(t.RECORDER_START)
+    steps_dir = tmp_path / "steps"
+    policy_node = node("policy_node", f"policy:={tiny_act}", "noise_std:=0.0", f"observation_log:={steps_dir}")
+    wait_for(lambda: len(list(steps_dir.glob("step_*.npz"))) >= STEPS, 120, f"{STEPS} policy steps")
+    stop(policy_node)
+    stop(recorder, cameras, gelsight, sim)
+
+    # every message the recorder got, by topic and header stamp
+    episode = tmp_path / "bags" / "usb_plug" / "episode_0000"
+    recorded = {(topic, msg.stamp_ns(m.header)): m for topic, _, m in bags.read_messages(episode)}
+    workspace = LabConfig()
+    low, high = np.array([*workspace.workspace_low, 0.0]), np.array([*workspace.workspace_high, GRIPPER_MAX])
+    policy = load_policy(tiny_act)
+    policy.reset()
+    steps = [np.load(path) for path in sorted(steps_dir.glob("step_*.npz"))]
+    for step in steps:
+        used = {topic: recorded[topic, int(ns)] for topic, ns in zip(step["streams"], step["stamps_ns"])}
+        obs = lm.observation_from_messages(used, CAMERAS, tactile=True)
+        # the recorded messages decode to exactly what policy_node gave its policy
+        for camera in CAMERAS:
+            np.testing.assert_array_equal(obs["images"][camera], step[f"image_{camera}"])
+        np.testing.assert_array_equal(obs["tactile"], step["tactile"])
+        np.testing.assert_array_equal([*obs["ee_pos"], obs["gripper_width"]], [*step["ee_pos"], step["gripper_width"]])
+        # ... and the in-process policy, stepped through the same sequence, acts as it did
+        action = policy.select_action(obs)
+        np.testing.assert_allclose(action, step["action"], atol=1e-5)
+        published = recorded[t.GOAL_POSE, int(step["goal_stamp_ns"])]
+        np.testing.assert_allclose(msg.pose_position(published), np.clip(action, low, high)[:3], atol=1e-5)
+    ee_stamps = {int(step["stamps_ns"][list(step["streams"]).index(t.EE_POSE)]) for step in steps}
+    assert len(steps) >= STEPS and len(ee_stamps) > STEPS // 2  # the policy acted on a live, changing graph

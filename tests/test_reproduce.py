@@ -1,0 +1,61 @@
+"""`vital reproduce` end to end on a tiny grid: real bags, pretraining, training, evaluation in the
+lab, the report; a second run skips every finished cell."""
+
+import json
+
+import pytest
+
+from vital.reproduce import Cell, cells, load_results, overrides_for, report_table, reproduce
+
+TINY_PRETRAIN = ["steps=4", "val_every=4", "val_sets=2", "n_samples=5", "episodes_per_step=2", "dt_min=3",
+                 "cameras=wrist,front", "image_size=32x48", "tactile_size=32x48", "threads=2"]
+TINY_TRAIN = ["cameras=wrist,front", "image_size=32x48", "tactile_size=32x48", "steps=3", "val_every=3",
+              "val_samples=4", "threads=2",
+              "act:hidden_dim=32", "act:feedforward_dim=64", "act:encoder_layers=1", "act:decoder_layers=1",
+              "act:heads=2", "act:horizon=8",
+              "diffusion:down_dims=16,32", "diffusion:step_embed_dim=16", "diffusion:horizon=8",
+              "diffusion:n_action_steps=4", "diffusion:warmup_steps=1"]
+
+
+def test_tiny_grid_end_to_end_then_resumes(small_bags, tmp_path):
+    grid = [Cell("act", "vision", "random"), Cell("act", "vision", "vital"), Cell("diffusion", "tactile", "vital")]
+    runs, docs = tmp_path / "runs", tmp_path / "docs"
+    kwargs = dict(bags=small_bags, runs=runs, docs=docs, episodes=3, trials=2, max_steps=4, workers=1, grid=grid,
+                  pretrain_overrides=TINY_PRETRAIN, train_overrides=TINY_TRAIN, cache_dir=tmp_path / "cache",
+                  command="vital reproduce --task usb_plug (tiny test grid)")
+    lines = []
+    results = reproduce("usb_plug", "cpu", log=lines.append, **kwargs)
+
+    assert set(results) == {c.name for c in grid}
+    for cell in grid:
+        result = json.loads((runs / f"{cell.name}.eval.json").read_text())
+        assert result["trials"] == 2 and result["cell"] == {"policy": cell.policy, "modality": cell.modality,
+                                                            "init": cell.init}
+        assert result["kind"] == cell.policy and result["modality"] == cell.modality
+        assert [t["seed"] for t in result["per_trial"]] == [1000, 1001]
+        assert all(t["steps"] <= 4 for t in result["per_trial"])
+    report = (docs / "usb_plug_cpu.md").read_text()
+    assert "vital reproduce --task usb_plug (tiny test grid)" in report
+    assert report_table("usb_plug", load_results(runs)) in report
+    assert (docs / "usb_plug_cpu.png").stat().st_size > 1000
+    assert "| act | vision |" in report and "| diffusion | tactile |" in report
+    assert "| diffusion | vision |" not in report  # only cells that ran are reported
+
+    stamps = {p.name: p.stat().st_mtime_ns for p in runs.iterdir()}
+    lines.clear()
+    again = reproduce("usb_plug", "cpu", log=lines.append, **kwargs)
+    assert again == results
+    assert sum("evaluated already, skipped" in line for line in lines) == len(grid)
+    assert any("(finished)" in line for line in lines)  # pretraining is not rerun either
+    assert {p.name: p.stat().st_mtime_ns for p in runs.iterdir() if p.name in stamps} == stamps
+
+
+def test_grid_order_and_override_prefixes():
+    grid = cells()
+    assert len(grid) == 12 and grid[:2] == [Cell("act", "vision", "random"), Cell("act", "vision", "vital")]
+    assert [c.modality for c in grid[::4]] == ["vision", "visuotactile", "tactile"]
+    assert overrides_for("act", ["steps=3", "act:hidden_dim=32", "diffusion:horizon=8"]) == ["steps=3", "hidden_dim=32"]
+    with pytest.raises(ValueError, match="prefix must be one of"):
+        overrides_for("act", ["dp:horizon=8"])
+    with pytest.raises(ValueError, match="unknown modality touch"):
+        cells(modalities=["touch"])

@@ -1,0 +1,255 @@
+"""`vital reproduce`: the paper's experiment grid for one task, end to end and resumable.
+
+    vital reproduce --task usb_plug --profile cpu
+
+1. demos: reuses the finished bags under <bags>/<task>, collecting seeds 0, 1, ... that are
+   missing until there are ``--episodes`` (100);
+2. VITaL pretraining of the encoders on them (<runs>/encoders.pt);
+3. one cell per (policy, modality, encoders): ACT and Diffusion Policy x vision / visuotactile /
+   tactile x random / VITaL initialisation, trained (<runs>/<cell>.pt) and evaluated with the
+   paper's protocol (20 trials, 2.5 mm goal noise, the test gel pad; <runs>/<cell>.eval.json);
+4. docs/results/<task>_<profile>.md (the table beside the paper's numbers) and a bar chart.
+Every stage resumes: an evaluated cell is skipped, a half-trained one continues from its resume
+file, and the report is rewritten from whatever cells are finished.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from . import bags as bagfiles
+from .evaluate import evaluate
+from .policies.base import MODALITIES
+
+POLICIES = ("act", "diffusion")
+INITS = ("random", "vital")
+# The order cells run in: the paper's main comparisons first, so that a cut-short grid still
+# answers the headline questions (vision-only with and without pretraining, then visuo-tactile).
+ORDER = [(p, m) for m in MODALITIES for p in POLICIES]
+
+# The paper's success rates on the real robot (20 runs each), (random, VITaL). None: only in the
+# paper's figure, not its text. DP visuo-tactile follows from "+5 points, 20% fewer failures".
+PAPER = {
+    "usb_plug": {("act", "vision"): (0.20, 0.85), ("act", "visuotactile"): (0.90, 0.95),
+                 ("diffusion", "vision"): (0.45, 0.75), ("diffusion", "visuotactile"): (0.75, 0.80),
+                 ("diffusion", "tactile"): (0.0, 0.0), ("act", "tactile"): None},
+}
+PAPER_STRAIN_CHANGE = {("act", "visuotactile"): -0.08, ("diffusion", "visuotactile"): -0.13,
+                       ("act", "vision"): -0.20, ("diffusion", "vision"): -0.17}
+
+
+@dataclass(frozen=True)
+class Cell:
+    policy: str
+    modality: str
+    init: str
+
+    @property
+    def name(self) -> str:
+        return f"{self.policy}_{self.modality}_{self.init}"
+
+
+def cells(policies=POLICIES, modalities=MODALITIES, inits=INITS) -> list[Cell]:
+    for name, valid, given in (("policy", POLICIES, policies), ("modality", MODALITIES, modalities),
+                               ("encoders", INITS, inits)):
+        unknown = sorted(set(given) - set(valid))
+        if unknown:
+            raise ValueError(f"unknown {name} {', '.join(unknown)}; valid: {', '.join(valid)}")
+    return [Cell(p, m, i) for p, m in ORDER if p in policies and m in modalities
+            for i in INITS if i in inits]
+
+
+def ensure_demos(bags: Path, task: str, episodes: int, log=print) -> Path:
+    """<bags>/<task> with at least ``episodes`` finished bags: missing seeds 0, 1, ... are collected."""
+    from .collect import collect
+
+    folder = Path(bags) / task
+    have = {int(bagfiles.read_metadata(p).get("custom_data", {}).get("seed", -1))
+            for p in bagfiles.scan(folder)["finished"]} if folder.is_dir() else set()
+    missing, seed = [], 0
+    while len(have) + len(missing) < episodes:
+        if seed not in have:
+            missing.append(seed)
+        seed += 1
+    if missing:
+        log(f"collecting {len(missing)} demonstrations of {task} ({len(have)} found under {folder})")
+        for seed in missing:
+            collect(task, 1, Path(bags), first_seed=seed, progress=False)
+    else:
+        log(f"reusing {len(have)} demonstrations under {folder}")
+    return folder
+
+
+def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | None = None,
+              docs: Path = Path("docs/results"), episodes: int = 100, trials: int = 20, noise: float = 0.0025,
+              pad: str = "test", max_steps: int = 300, workers: int = 2, grid: list[Cell] | None = None,
+              pretrain_overrides: list[str] | None = None, train_overrides: list[str] | None = None,
+              cache_dir: Path | None = None, command: str = "", log=print) -> dict:
+    """Run (or resume) the grid; returns {cell name: evaluation summary} of the finished cells."""
+    from .pretrain import make_config as pretrain_config
+    from .pretrain import pretrain
+    from .train import make_config as train_config
+    from .train import train
+
+    runs = Path(runs or f"runs/reproduce/{task}_{profile}")
+    runs.mkdir(parents=True, exist_ok=True)
+    grid = cells() if grid is None else grid
+    folder = ensure_demos(bags, task, episodes, log)
+
+    encoders = runs / "encoders.pt"
+    config = pretrain_config(profile, pretrain_overrides)
+    if _finished_pretraining(runs, config.steps):
+        log(f"encoders: {encoders} (finished)")
+    else:
+        pretrain(folder, config, encoders, cache_dir=cache_dir, log=log)
+
+    results = {}
+    for cell in grid:
+        result_path = runs / f"{cell.name}.eval.json"
+        protocol = {"task": task, "trials": trials, "noise": noise, "pad": pad, "max_steps": max_steps}
+        if result_path.is_file() and json.loads(result_path.read_text()).get("protocol") == protocol:
+            log(f"{cell.name}: evaluated already, skipped")
+            results[cell.name] = json.loads(result_path.read_text())
+            continue
+        checkpoint = runs / f"{cell.name}.pt"
+        config = train_config(cell.policy, profile, cell.modality, encoders if cell.init == "vital" else None,
+                              overrides_for(cell.policy, train_overrides))
+        metrics = train(cell.policy, folder, config, checkpoint, cache_dir=cache_dir, log=log)
+        log(f"{cell.name}: evaluating {trials} trials")
+        result = evaluate(checkpoint, task, trials=trials, noise=noise, pad=pad, max_steps=max_steps, workers=workers)
+        result.update(protocol=protocol, cell=cell.__dict__, train=metrics)
+        result_path.write_text(json.dumps(result, indent=2) + "\n")
+        results[cell.name] = result
+        write_report(task, profile, runs, docs, command)
+    write_report(task, profile, runs, docs, command)
+    return results
+
+
+def overrides_for(policy: str, overrides: list[str] | None) -> list[str]:
+    """The ``key=value`` overrides for every policy plus the ``<policy>:key=value`` ones for this one."""
+    chosen = []
+    for item in overrides or []:
+        prefix, colon, rest = item.partition(":")
+        if not colon:
+            chosen.append(item)
+        elif prefix not in POLICIES:
+            raise ValueError(f"override {item!r}: the prefix must be one of {', '.join(POLICIES)}")
+        elif prefix == policy:
+            chosen.append(rest)
+    return chosen
+
+
+def _finished_pretraining(runs: Path, steps: int) -> bool:
+    metrics = runs / "metrics.json"
+    return (runs / "encoders.pt").is_file() and metrics.is_file() and json.loads(metrics.read_text()).get("steps") == steps
+
+
+# --- the report ----------------------------------------------------------------------------------
+
+def _percent(x: float | None) -> str:
+    return "n/a" if x is None else f"{100 * x:.0f}%"
+
+
+def _measured(result: dict | None) -> str:
+    if result is None:
+        return "not run"
+    low, high = result["wilson_95"]
+    return f"{100 * result['success_rate']:.0f}% [{100 * low:.0f}, {100 * high:.0f}]"
+
+
+def load_results(runs: Path) -> dict[str, dict]:
+    return {p.name[:-len(".eval.json")]: json.loads(p.read_text()) for p in sorted(Path(runs).glob("*.eval.json"))}
+
+
+def report_table(task: str, results: dict[str, dict]) -> str:
+    paper = PAPER.get(task, {})
+    lines = ["| policy | modality | random (measured) | VITaL (measured) | paper random | paper VITaL | "
+             "strain random | strain VITaL | strain change (paper) |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for policy, modality in ORDER:
+        random, vital = (results.get(Cell(policy, modality, i).name) for i in INITS)
+        if random is None and vital is None:
+            continue
+        expected = paper.get((policy, modality))
+        strains = [r["strain_median"] if r else None for r in (random, vital)]
+        change = (f"{100 * (strains[1] / strains[0] - 1):+.0f}%" if None not in strains and strains[0] > 0 else "n/a")
+        paper_change = PAPER_STRAIN_CHANGE.get((policy, modality))
+        lines.append(f"| {policy} | {modality} | {_measured(random)} | {_measured(vital)} | "
+                     f"{_percent(expected[0]) if expected else 'n/a'} | {_percent(expected[1]) if expected else 'n/a'} | "
+                     + " | ".join("n/a" if s is None else f"{s:.3f}" for s in strains)
+                     + f" | {change} ({'n/a' if paper_change is None else f'{100 * paper_change:+.0f}%'}) |")
+    return "\n".join(lines)
+
+
+def bar_chart(task: str, results: dict[str, dict], path: Path) -> None:
+    """Success per (policy, modality): random solid, VITaL hatched (as the paper's figure), Wilson
+    95% intervals as error bars, the paper's values as black ticks."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    groups = [(p, m) for p, m in ORDER if any(Cell(p, m, i).name in results for i in INITS)]
+    fig, ax = plt.subplots(figsize=(1.6 * max(len(groups), 2) + 1, 3.6))
+    width = 0.38
+    for g, (policy, modality) in enumerate(groups):
+        expected = PAPER.get(task, {}).get((policy, modality))
+        for k, init in enumerate(INITS):
+            x = g + (k - 0.5) * width
+            result = results.get(Cell(policy, modality, init).name)
+            if result is not None:
+                rate, (low, high) = result["success_rate"], result["wilson_95"]
+                ax.bar(x, rate, width, color="tab:blue" if policy == "act" else "tab:orange",
+                       hatch="//" if init == "vital" else None, edgecolor="black", linewidth=0.6)
+                ax.errorbar(x, rate, yerr=[[rate - low], [high - rate]], color="black", capsize=3, linewidth=0.8)
+            if expected is not None:
+                ax.plot([x - width / 2, x + width / 2], [expected[k]] * 2, color="black", linewidth=2)
+    ax.set_xticks(np.arange(len(groups)), [f"{p.upper() if p == 'act' else 'DP'}\n{m}" for p, m in groups])
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("success rate (20 trials)")
+    ax.set_title(f"{task}: random (solid) vs VITaL (hatched) encoders; black ticks: paper")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def write_report(task: str, profile: str, runs: Path, docs: Path, command: str = "") -> Path:
+    """docs/<task>_<profile>.md and .png from the evaluated cells under ``runs``."""
+    results = load_results(runs)
+    docs = Path(docs)
+    docs.mkdir(parents=True, exist_ok=True)
+    name = f"{task}_{profile}"
+    bar_chart(task, results, docs / f"{name}.png")
+    (docs / f"{name}.json").write_text(json.dumps({k: {key: v for key, v in r.items() if key != "per_trial"}
+                                                   for k, r in results.items()}, indent=2) + "\n")
+    pretraining = json.loads((runs / "metrics.json").read_text()) if (runs / "metrics.json").is_file() else {}
+    any_result = next(iter(results.values()), {})
+    protocol = any_result.get("protocol", {})
+    text = [f"# {task}, {profile} profile: the paper's grid in simulation", "",
+            "Written by `vital reproduce`; every figure below is measured by it (none is typed in).", ""]
+    if command:
+        text += ["```", command, "```", ""]
+    if pretraining:
+        text += [f"Pretraining: retrieval top-1 {pretraining.get('retrieval_top1_before', float('nan')):.3f} before, "
+                 f"{pretraining.get('retrieval_top1_after', float('nan')):.3f} after "
+                 f"(chance {pretraining.get('chance', float('nan')):.3f}), {pretraining.get('steps')} steps, "
+                 f"{pretraining.get('train_episodes')} train / {pretraining.get('val_episodes')} validation demos.", ""]
+    if protocol:
+        text += [f"Evaluation: {protocol['trials']} trials per cell (seeds from {any_result.get('first_seed')}), "
+                 f"goal noise {1000 * protocol['noise']:.1f} mm, {protocol['pad']} gel pad, at most "
+                 f"{protocol['max_steps']} steps. Success: measured rate [Wilson 95% interval]. Strain: median over "
+                 "trials of the mean |tangential strain| per step (px); the paper's change from pretraining in "
+                 "brackets.", ""]
+    text += [report_table(task, results), "", f"![success rates]({name}.png)", "", "## Cells", ""]
+    for cell_name, r in results.items():
+        reasons = ", ".join(f"{k}: {v}" for k, v in r["failure_reasons"].items()) or "none"
+        train = r.get("train", {})
+        text.append(f"- `{cell_name}`: {r['success_rate'] * r['trials']:.0f}/{r['trials']}, mean length "
+                    f"{r['mean_episode_length']:.0f} steps, failures: {reasons}; best validation loss "
+                    f"{train.get('best_val_loss', float('nan')):.4f} at step {train.get('best_step')}")
+    path = docs / f"{name}.md"
+    path.write_text("\n".join(text) + "\n")
+    return path
