@@ -270,7 +270,7 @@ def _lab_in_real_time(stop, task: str = "usb_plug") -> None:
             seed += 1
 
 
-def bench_policy(path, steps: int = 60, threads: int = 2, task: str = "usb_plug") -> dict:
+def bench_policy(path, steps: int = 60, threads: int = 1, task: str = "usb_plug") -> dict:
     """Inference latency of ``policy.select_action`` per 10 Hz control step on live lab
     observations: alone, and beside the lab running in real time in another process (the load
     policy_node shares the machine with: physics, six cameras, GelSight). The top-level p50_ms /

@@ -252,7 +252,7 @@ def _add_learning_commands(sub, bench_sub) -> None:
     pol = bench_sub.add_parser("policy", help="inference latency per control step of a trained policy")
     pol.add_argument("--policy", required=True, help="policy checkpoint")
     pol.add_argument("--steps", type=int, default=60)
-    pol.add_argument("--threads", type=int, default=2)
+    pol.add_argument("--threads", type=int, default=1, help="torch threads (policy_node's default: 1)")
     pol.add_argument("--json", action="store_true")
     pol.set_defaults(func=_cmd_bench_policy)
 

@@ -101,7 +101,7 @@ def save_policy(path: Path, policy: Policy, metrics: dict) -> None:
 
 
 def load_policy(path: Path, modality: str | None = None) -> Policy:
-    """A trained policy, in eval mode. ``modality``, when given, must match the checkpoint's."""
+    """A trained policy, ready for inference (`Policy.for_inference`). ``modality``, when given, must match the checkpoint's."""
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except FileNotFoundError:
@@ -115,7 +115,7 @@ def load_policy(path: Path, modality: str | None = None) -> Policy:
     policy = cls(config, json.loads(blob["stats"]))
     policy.load_state_dict(blob["weights"])
     policy.metrics = json.loads(blob["metrics"])
-    return policy.eval()
+    return policy.for_inference()
 
 
 # --- the loop ------------------------------------------------------------------------------------

@@ -38,7 +38,7 @@ class PolicyNode(Node):
         self.declare_parameter("rate_hz", 10.0)
         self.declare_parameter("stale_after", 0.3)
         self.declare_parameter("seed", 0)
-        self.declare_parameter("threads", 2)
+        self.declare_parameter("threads", 1)  # on 2 shared cores one thread is fastest (docs/benchmarks.md)
         self.declare_parameter("observation_log", "")
         p = lambda name: self.get_parameter(name).value  # noqa: E731
         if not p("policy"):

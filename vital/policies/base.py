@@ -126,6 +126,15 @@ class Policy(nn.Module):
         """The ResNet-18s that read camera images (ACT: one shared; DP: one per camera)."""
         return [self.vision_encoder] if hasattr(self, "vision_encoder") else list(getattr(self, "camera_encoders", []))
 
+    def for_inference(self) -> Policy:
+        """Eval mode, with the ResNet-18s' weights in channels-last layout: a call on one image (the
+        tactile encoder; DP's per-camera encoders at every re-plan) then takes oneDNN's fast path,
+        about 2.4x faster on this CPU at 48 x 64; training batches are faster in the default layout."""
+        for encoder in [*self.vision_encoders(), getattr(self, "tactile_encoder", None)]:
+            if encoder is not None:
+                encoder.to(memory_format=torch.channels_last)
+        return self.eval()
+
     def load_pretrained(self, path: str) -> None:
         """Initialise the encoders from a `vital pretrain` file; freeze the tactile one if configured."""
         from ..pretrain import load_encoders
@@ -154,8 +163,8 @@ class Policy(nn.Module):
         batch = {"state": torch.from_numpy(state)[None]}
         if cfg.uses_vision:
             images = np.stack([fit(obs["images"][name], cfg.image_size) for name in cfg.cameras])
-            batch["images"] = torch.from_numpy(images).float().div_(255.0).permute(0, 3, 1, 2)[None]
+            batch["images"] = torch.from_numpy(images).float().div_(255.0).permute(0, 3, 1, 2).contiguous()[None]
         if cfg.uses_tactile:
             tactile = fit(np.asarray(obs["tactile"], dtype=np.float32), cfg.tactile_size)
-            batch["tactile"] = torch.from_numpy(np.ascontiguousarray(tactile)).permute(2, 0, 1)[None]
+            batch["tactile"] = torch.from_numpy(np.ascontiguousarray(tactile)).permute(2, 0, 1).contiguous()[None]
         return batch

@@ -42,30 +42,40 @@ class Conv1dBlock(nn.Sequential):
 
 
 class ConditionalResidualBlock1D(nn.Module):
-    """Two conv blocks; FiLM from the condition between them: x = scale * x + bias."""
+    """Two conv blocks; FiLM from the condition between them: x = scale * x + bias.
 
-    def __init__(self, inp: int, out: int, cond_dim: int, kernel: int, groups: int) -> None:
+    The condition is [step embedding, global condition] through Mish and one Linear. Mish acts
+    element-wise, so the Linear splits into a step part and a global part; the global part
+    (``global_film``) is the same at every denoising step of a re-plan and is computed once."""
+
+    def __init__(self, inp: int, out: int, step_dim: int, cond_dim: int, kernel: int, groups: int) -> None:
         super().__init__()
+        self.step_dim = step_dim
         self.block1, self.block2 = Conv1dBlock(inp, out, kernel, groups), Conv1dBlock(out, out, kernel, groups)
-        self.film = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * out))
+        self.film = nn.Sequential(nn.Mish(), nn.Linear(step_dim + cond_dim, 2 * out))
         self.residual = nn.Conv1d(inp, out, 1) if inp != out else nn.Identity()
 
-    def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        scale, bias = self.film(cond).unsqueeze(-1).chunk(2, dim=1)
+    def global_film(self, global_cond: torch.Tensor) -> torch.Tensor:
+        linear = self.film[1]
+        return F.linear(F.mish(global_cond), linear.weight[:, self.step_dim:], linear.bias)
+
+    def forward(self, x: torch.Tensor, step_embedding: torch.Tensor, global_film: torch.Tensor) -> torch.Tensor:
+        film = F.linear(F.mish(step_embedding), self.film[1].weight[:, :self.step_dim]) + global_film
+        scale, bias = film.unsqueeze(-1).chunk(2, dim=1)
         h = scale * self.block1(x) + bias
         return self.block2(h) + self.residual(x)
 
 
 class ConditionalUnet1D(nn.Module):
-    """(B, T, action_dim) noisy actions, (B,) diffusion steps, (B, cond) -> (B, T, action_dim) noise."""
+    """(B, T, action_dim) noisy actions, (B,) diffusion steps, (B, cond) -> (B, T, action_dim) noise.
+    ``denoise`` takes the blocks' ``global_films`` instead of the condition, for repeated calls."""
 
     def __init__(self, action_dim: int, cond_dim: int, down_dims, kernel: int, groups: int, step_dim: int) -> None:
         super().__init__()
         self.step_encoder = nn.Sequential(SinusoidalStepEmbedding(step_dim), nn.Linear(step_dim, 4 * step_dim),
                                           nn.Mish(), nn.Linear(4 * step_dim, step_dim))
-        cond = step_dim + cond_dim
         dims = [action_dim, *down_dims]
-        block = lambda i, o: ConditionalResidualBlock1D(i, o, cond, kernel, groups)  # noqa: E731
+        block = lambda i, o: ConditionalResidualBlock1D(i, o, step_dim, cond_dim, kernel, groups)  # noqa: E731
         self.down = nn.ModuleList()
         for level, (inp, out) in enumerate(zip(dims[:-1], dims[1:])):
             last = level == len(down_dims) - 1
@@ -78,18 +88,29 @@ class ConditionalUnet1D(nn.Module):
         self.final = nn.Sequential(Conv1dBlock(down_dims[0], down_dims[0], kernel, groups),
                                    nn.Conv1d(down_dims[0], action_dim, 1))
 
+    def blocks(self) -> list[ConditionalResidualBlock1D]:
+        return [m for m in self.modules() if isinstance(m, ConditionalResidualBlock1D)]
+
+    def global_films(self, global_cond: torch.Tensor) -> list[torch.Tensor]:
+        return [block.global_film(global_cond) for block in self.blocks()]
+
     def forward(self, x: torch.Tensor, step: torch.Tensor, global_cond: torch.Tensor) -> torch.Tensor:
-        cond = torch.cat([self.step_encoder(step), global_cond], dim=-1)
+        return self.denoise(x, step, self.global_films(global_cond))
+
+    def denoise(self, x: torch.Tensor, step: torch.Tensor, global_films: list[torch.Tensor]) -> torch.Tensor:
+        films = {block: film for block, film in zip(self.blocks(), global_films)}
+        embedding = self.step_encoder(step)
+        apply = lambda block, h: block(h, embedding, films[block])  # noqa: E731
         x = x.transpose(1, 2)
         skips = []
         for first, second, down in self.down:
-            x = second(first(x, cond), cond)
+            x = apply(second, apply(first, x))
             skips.append(x)
             x = down(x)
         for layer in self.mid:
-            x = layer(x, cond)
+            x = apply(layer, x)
         for first, second, up in self.up:
-            x = second(first(torch.cat([x, skips.pop()], dim=1), cond), cond)
+            x = apply(second, apply(first, torch.cat([x, skips.pop()], dim=1)))
             x = up(x)
         return self.final(x).transpose(1, 2)
 
@@ -152,10 +173,11 @@ class DiffusionPolicy(Policy):
     @torch.no_grad()
     def predict_chunk(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
         cond = self._condition(batch)
+        films = self.unet.global_films(cond)  # once per re-plan, not per denoising step
         x = torch.randn(len(cond), self.config.horizon, ACTION_DIM, generator=generator)
         self.sampler.set_timesteps(self.config.inference_steps)
         for t in self.sampler.timesteps:
-            eps = self.unet(x, t.expand(len(x)), cond)
+            eps = self.unet.denoise(x, t.expand(len(x)), films)
             x = self.sampler.step(eps, t, x, generator=generator).prev_sample
         return self._from_unit(x)
 
