@@ -185,15 +185,17 @@ def report_table(task: str, results: dict[str, dict]) -> str:
 
 def bar_chart(task: str, results: dict[str, dict], path: Path) -> None:
     """Success per (policy, modality): random solid, VITaL hatched (as the paper's figure), Wilson
-    95% intervals as error bars, the paper's values as black ticks."""
+    95% intervals as error bars, the paper's values as red ticks."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
+    from matplotlib.patches import Patch
+
     groups = [(p, m) for p, m in ORDER if any(Cell(p, m, i).name in results for i in INITS)]
-    fig, ax = plt.subplots(figsize=(1.6 * max(len(groups), 2) + 1, 3.6))
+    fig, ax = plt.subplots(figsize=(1.5 * max(len(groups), 2) + 2.5, 3.8))
     width = 0.38
     for g, (policy, modality) in enumerate(groups):
         expected = PAPER.get(task, {}).get((policy, modality))
@@ -206,11 +208,16 @@ def bar_chart(task: str, results: dict[str, dict], path: Path) -> None:
                        hatch="//" if init == "vital" else None, edgecolor="black", linewidth=0.6)
                 ax.errorbar(x, rate, yerr=[[rate - low], [high - rate]], color="black", capsize=3, linewidth=0.8)
             if expected is not None:
-                ax.plot([x - width / 2, x + width / 2], [expected[k]] * 2, color="black", linewidth=2)
-    ax.set_xticks(np.arange(len(groups)), [f"{p.upper() if p == 'act' else 'DP'}\n{m}" for p, m in groups])
+                ax.plot([x - 0.3 * width, x + 0.3 * width], [expected[k]] * 2, color="red", linewidth=2.5)
+    ax.set_xticks(np.arange(len(groups)), [f"{'ACT' if p == 'act' else 'DP'}\n{m}" for p, m in groups])
+    ax.set_xlim(-0.6, len(groups) - 0.4)
     ax.set_ylim(0, 1.05)
-    ax.set_ylabel("success rate (20 trials)")
-    ax.set_title(f"{task}: random (solid) vs VITaL (hatched) encoders; black ticks: paper")
+    ax.set_ylabel("success rate")
+    ax.set_title(f"{task}: measured in simulation (bars, Wilson 95%) vs the paper (red)", fontsize=9)
+    ax.legend(handles=[Patch(facecolor="white", edgecolor="black", label="random encoders"),
+                       Patch(facecolor="white", edgecolor="black", hatch="//", label="VITaL-pretrained"),
+                       plt.Line2D([], [], color="red", linewidth=2.5, label="paper (real robot)")],
+              fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
