@@ -34,6 +34,7 @@ from .config import from_json, resumable, to_json, with_overrides
 from .dataset import Episode, Preprocessing, load_episodes, normalisation_stats, sample_timesteps, split_episodes
 from .encoders import FEATURE_DIM, ResNet18, load_torchvision_weights
 from .features import CAMERA_NAMES, POSITION_DIM
+from .policies.base import Normalisation
 
 
 @dataclass(frozen=True)
@@ -165,26 +166,23 @@ def retrieval_top1(vision: torch.Tensor, touch: torch.Tensor) -> float:
 # --- batches -------------------------------------------------------------------------------------
 
 class Normaliser:
-    """Turns cached arrays into normalised float tensors with the dataset statistics."""
+    """Turns cached arrays (channels last) into normalised float tensors; the arithmetic is the
+    policies' `Normalisation`, so pretrained encoders see what they will see inside a policy."""
 
     def __init__(self, stats: dict) -> None:
         self.stats = stats
-        as_tensor = lambda key, part: torch.tensor(stats[key][part], dtype=torch.float32)  # noqa: E731
-        self.image_mean, self.image_std = as_tensor("image", "mean").view(3, 1, 1), as_tensor("image", "std").view(3, 1, 1)
-        self.tactile_mean, self.tactile_std = as_tensor("tactile", "mean").view(3, 1, 1), as_tensor("tactile", "std").view(3, 1, 1)
-        self.position_mean, self.position_std = as_tensor("state", "mean")[:3], as_tensor("state", "std")[:3]
+        self.norm = Normalisation(stats)
 
     def images(self, array: np.ndarray) -> torch.Tensor:
         """(..., H, W, 3) uint8 -> (..., 3, H, W) float."""
-        x = torch.from_numpy(np.ascontiguousarray(array)).float().div_(255.0).movedim(-1, -3)
-        return (x - self.image_mean) / self.image_std
+        return self.norm.images(torch.from_numpy(np.ascontiguousarray(array)).float().div_(255.0).movedim(-1, -3))
 
     def tactile(self, array: np.ndarray) -> torch.Tensor:
-        x = torch.from_numpy(np.ascontiguousarray(array, dtype=np.float32)).movedim(-1, -3)
-        return (x - self.tactile_mean) / self.tactile_std
+        return self.norm.tactile(torch.from_numpy(np.ascontiguousarray(array, dtype=np.float32)).movedim(-1, -3))
 
     def position(self, state: np.ndarray) -> torch.Tensor:
-        return (torch.from_numpy(np.ascontiguousarray(state[..., :3], dtype=np.float32)) - self.position_mean) / self.position_std
+        position = torch.from_numpy(np.ascontiguousarray(state[..., :3], dtype=np.float32))
+        return (position - self.norm.state_mean[:3]) / self.norm.state_std[:3]
 
 
 def gather(episodes: list[Episode], picks: list[tuple[int, np.ndarray]], norm: Normaliser):
