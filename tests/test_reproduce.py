@@ -34,6 +34,7 @@ def test_tiny_grid_end_to_end_then_resumes(small_bags, tmp_path):
         assert result["kind"] == cell.policy and result["modality"] == cell.modality
         assert [t["seed"] for t in result["per_trial"]] == [1000, 1001]
         assert all(t["steps"] <= 4 for t in result["per_trial"])
+        assert (runs / "videos" / cell.name / "usb_plug_seed1000.mp4").stat().st_size > 0
     report = (docs / "usb_plug_cpu.md").read_text()
     assert "vital reproduce --task usb_plug (tiny test grid)" in report
     assert report_table("usb_plug", load_results(runs)) in report
@@ -41,7 +42,7 @@ def test_tiny_grid_end_to_end_then_resumes(small_bags, tmp_path):
     assert "| act | vision |" in report and "| diffusion | tactile |" in report
     assert "| diffusion | vision |" not in report  # only cells that ran are reported
 
-    stamps = {p.name: p.stat().st_mtime_ns for p in runs.iterdir()}
+    stamps = {p.name: p.stat().st_mtime_ns for p in runs.iterdir() if p.is_file()}
     lines.clear()
     again = reproduce("usb_plug", "cpu", log=lines.append, **kwargs)
     assert again == results

@@ -174,7 +174,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
                         docs=Path(args.docs), episodes=args.episodes, trials=args.trials, noise=args.noise,
                         pad=args.pad, max_steps=args.max_steps, workers=args.workers, grid=grid,
                         pretrain_overrides=args.pretrain_set, train_overrides=args.train_set,
-                        cache_dir=Path(args.cache) if args.cache else None, command=command)
+                        cache_dir=Path(args.cache) if args.cache else None, video=not args.no_video,
+                        command=command)
     for name, result in results.items():
         low, high = result["wilson_95"]
         print(f"{name:28s} success {result['success_rate']:.2f} [{low:.2f}, {high:.2f}], "
@@ -246,6 +247,7 @@ def _add_learning_commands(sub, bench_sub) -> None:
     rep.add_argument("--workers", type=int, default=2, help="evaluation worker processes")
     rep.add_argument("--pretrain-set", action="append", metavar="KEY=VALUE", help="override a pretraining value")
     rep.add_argument("--train-set", action="append", metavar="KEY=VALUE", help="override a policy value in every cell; act:KEY=VALUE or diffusion:KEY=VALUE for one policy")
+    rep.add_argument("--no-video", action="store_true", help="do not film the first trial of each cell")
     rep.add_argument("--cache")
     rep.set_defaults(func=_cmd_reproduce)
 

@@ -86,8 +86,9 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
               docs: Path = Path("docs/results"), episodes: int = 100, trials: int = 20, noise: float = 0.0025,
               pad: str = "test", max_steps: int = 300, workers: int = 2, grid: list[Cell] | None = None,
               pretrain_overrides: list[str] | None = None, train_overrides: list[str] | None = None,
-              cache_dir: Path | None = None, command: str = "", log=print) -> dict:
-    """Run (or resume) the grid; returns {cell name: evaluation summary} of the finished cells."""
+              cache_dir: Path | None = None, video: bool = True, command: str = "", log=print) -> dict:
+    """Run (or resume) the grid; returns {cell name: evaluation summary} of the finished cells.
+    With ``video`` the first trial of each cell is filmed to <runs>/videos/<cell>/."""
     from .pretrain import make_config as pretrain_config
     from .pretrain import pretrain
     from .train import make_config as train_config
@@ -118,7 +119,8 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
                               overrides_for(cell.policy, train_overrides))
         metrics = train(cell.policy, folder, config, checkpoint, cache_dir=cache_dir, log=log)
         log(f"{cell.name}: evaluating {trials} trials")
-        result = evaluate(checkpoint, task, trials=trials, noise=noise, pad=pad, max_steps=max_steps, workers=workers)
+        result = evaluate(checkpoint, task, trials=trials, noise=noise, pad=pad, max_steps=max_steps, workers=workers,
+                          video_dir=runs / "videos" / cell.name if video else None)
         result.update(protocol=protocol, cell=cell.__dict__, train=metrics)
         result_path.write_text(json.dumps(result, indent=2) + "\n")
         results[cell.name] = result
@@ -257,6 +259,8 @@ def write_report(task: str, profile: str, runs: Path, docs: Path, command: str =
         text.append(f"- `{cell_name}`: {r['success_rate'] * r['trials']:.0f}/{r['trials']}, mean length "
                     f"{r['mean_episode_length']:.0f} steps, failures: {reasons}; best validation loss "
                     f"{train.get('best_val_loss', float('nan')):.4f} at step {train.get('best_step')}")
+    text += ["", f"Videos of each cell's first trial (six cameras and the GelSight preview): `{runs}/videos/` "
+             "(not committed; `vital eval --policy <cell>.pt --video DIR --video-seeds S` films any trial)."]
     path = docs / f"{name}.md"
     path.write_text("\n".join(text) + "\n")
     return path
