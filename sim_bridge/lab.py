@@ -220,6 +220,10 @@ class Lab:
         return {"ee_pos": d.site_xpos[self.tcp].copy(), "gripper_width": float(d.qpos[self.fingers].sum()),
                 "goal": self.goal.copy(), "objects": self.task.objects(d), "step": self.steps}
 
+    def milestones(self) -> dict[str, bool]:
+        """The task's stages that hold now (`Task.milestones`)."""
+        return self.task.milestones(self.data)
+
     def close(self) -> None:
         for bench in self._built.values():
             bench.cameras.close()

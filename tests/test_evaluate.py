@@ -15,9 +15,13 @@ def test_wilson_interval_known_values():
 
 
 def test_summary_of_hand_made_trials():
-    trials = [Trial(1, True, False, "plugged in", 150, 0.2), Trial(2, False, True, "dropped plug (away)", 90, 0.5),
-              Trial(3, False, False, "step limit", 300, 0.1), Trial(4, True, False, "plugged in", 170, 0.4)]
+    stages = lambda *v: dict(zip(("lifted", "at_port", "plugged"), v))  # noqa: E731
+    trials = [Trial(1, True, False, "plugged in", 150, 0.2, milestones=stages(True, True, True)),
+              Trial(2, False, True, "dropped plug (away)", 90, 0.5, milestones=stages(True, False, False)),
+              Trial(3, False, False, "step limit", 300, 0.1, milestones=stages(False, False, False)),
+              Trial(4, True, False, "plugged in", 170, 0.4, milestones=stages(True, True, True))]
     summary = summarize(trials)
+    assert summary["milestones"] == {"lifted": 3, "at_port": 2, "plugged": 2}
     assert summary["success_rate"] == 0.5 and summary["trials"] == 4
     assert summary["failure_reasons"] == {"dropped plug (away)": 1, "step limit": 1}
     assert summary["mean_episode_length"] == 177.5

@@ -41,6 +41,7 @@ def test_tiny_grid_end_to_end_then_resumes(small_bags, tmp_path):
     assert (docs / "usb_plug_cpu.png").stat().st_size > 1000
     assert "| act | vision |" in report and "| diffusion | tactile |" in report
     assert "| diffusion | vision |" not in report  # only cells that ran are reported
+    assert "trials that reached: lifted" in report
 
     stamps = {p.name: p.stat().st_mtime_ns for p in runs.iterdir() if p.is_file()}
     lines.clear()

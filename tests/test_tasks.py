@@ -38,9 +38,26 @@ def park_arm_high(lab):
 @pytest.mark.parametrize("task", list(TASKS))
 @pytest.mark.parametrize("seed", [100, 101])
 def test_scripted_operator_succeeds(lab, task, seed):
-    result = run_episode(lab, task, seed)
+    first_reached = {}
+    record = lambda obs, goal, info: first_reached.update(  # noqa: E731
+        {k: info["step"] for k, v in lab.milestones().items() if v and k not in first_reached})
+    result = run_episode(lab, task, seed, on_step=record)
     assert result["success"], result
     assert result["steps"] <= 300
+    # every milestone is passed, in the task's order, the last one at the successful step
+    names = list(lab.milestones())
+    assert len(names) == 3 and set(first_reached) == set(names), first_reached
+    steps = [first_reached[k] for k in names]
+    assert steps == sorted(steps) and steps[-1] == result["steps"]
+
+
+def test_usb_milestones_on_hand_made_states(lab):
+    lab.reset("usb_plug", 0)
+    assert lab.milestones() == {"lifted": False, "at_port": False, "plugged": False}  # in its holder
+    park_arm_high(lab)
+    plug_at_tip(lab, usb.TARGET_PORT - [0.0, 0.0, usb.PORT_DEPTH - 0.0005])
+    settle(lab, 0.3)
+    assert lab.milestones() == {"lifted": False, "at_port": False, "plugged": True}  # plugged, not held
 
 
 def test_unknown_operator_task():

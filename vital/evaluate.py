@@ -3,7 +3,8 @@
 Each trial is a seeded rollout: reset the lab (task, seed, gel pad), then the policy's goal plus
 Gaussian noise (paper: std 2.5 mm on the position) every 10 Hz step until success, an
 unrecoverable state or the step limit (300). Reported: success rate with a Wilson 95% interval,
-failure reasons, mean episode length and the force metric (per trial the mean absolute tangential
+failure reasons, how many trials reached each of the task's milestones (e.g. plug lifted, at the
+port), mean episode length and the force metric (per trial the mean absolute tangential
 strain per step, |(strain_x, strain_y)| averaged over the GelSight map; the median over trials).
 Camera frames pass through the recorder's JPEG first, as in the training data and on the ROS path.
 Trials run in worker processes; the same seeds give the same numbers. Chosen trials can also be
@@ -33,6 +34,7 @@ class Trial:
     steps: int
     strain: float  # mean over steps of the map's mean |tangential strain| (px)
     video: str | None = None  # the trial's MP4, when filmed
+    milestones: dict[str, bool] | None = None  # the task's stages reached at any step (`Task.milestones`)
 
 
 def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float, float]:
@@ -113,7 +115,7 @@ def run_trial(policy_path: str, task: str, seed: int, noise: float = 0.0025, pad
     with Lab(LabConfig(cameras=tuple(cfg.cameras), render=cfg.uses_vision, max_steps=max_steps)) as lab:
         obs = lab.reset(task, seed, pad=pad)
         policy.reset()
-        info = {"done": False}
+        info, reached = {"done": False}, {}
         with TrialVideo(video, lab, task, seed) if video else contextlib.nullcontext() as film:
             while not info["done"]:
                 if cfg.uses_vision:  # the cameras as recorded: training data and policy_node see JPEG
@@ -122,10 +124,11 @@ def run_trial(policy_path: str, task: str, seed: int, noise: float = 0.0025, pad
                 goal[:3] += rng.normal(0.0, noise, 3) if noise > 0 else 0.0
                 obs, info = lab.step(goal)
                 strains.append(tangential_strain(obs["tactile"]))
+                reached = {k: reached.get(k, False) or v for k, v in lab.milestones().items()}
                 if film:
                     film.add(obs, info)
     return Trial(seed, bool(info["success"]), bool(info["unrecoverable"]), info["reason"], int(info["step"]),
-                 float(np.mean(strains)), video)
+                 float(np.mean(strains)), video, reached)
 
 
 def summarize(trials: list[Trial]) -> dict:
@@ -136,6 +139,8 @@ def summarize(trials: list[Trial]) -> dict:
         "success_rate": wins / n if n else 0.0,
         "wilson_95": [low, high],
         "failure_reasons": dict(Counter(t.reason for t in trials if not t.success)),
+        "milestones": {k: sum(bool((t.milestones or {}).get(k)) for t in trials)
+                       for k in dict.fromkeys(k for t in trials for k in t.milestones or {})},
         "mean_episode_length": float(np.mean([t.steps for t in trials])) if n else 0.0,
         "strain_median": float(np.median([t.strain for t in trials])) if n else 0.0,
         "per_trial": [asdict(t) for t in trials],

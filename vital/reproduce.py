@@ -256,9 +256,10 @@ def write_report(task: str, profile: str, runs: Path, docs: Path, command: str =
     for cell_name, r in results.items():
         reasons = ", ".join(f"{k}: {v}" for k, v in r["failure_reasons"].items()) or "none"
         train = r.get("train", {})
+        reached = ", ".join(f"{k} {v}/{r['trials']}" for k, v in r.get("milestones", {}).items()) or "not recorded"
         text.append(f"- `{cell_name}`: {r['success_rate'] * r['trials']:.0f}/{r['trials']}, mean length "
-                    f"{r['mean_episode_length']:.0f} steps, failures: {reasons}; best validation loss "
-                    f"{train.get('best_val_loss', float('nan')):.4f} at step {train.get('best_step')}")
+                    f"{r['mean_episode_length']:.0f} steps, failures: {reasons}; trials that reached: {reached}; "
+                    f"best validation loss {train.get('best_val_loss', float('nan')):.4f} at step {train.get('best_step')}")
     text += ["", f"Videos of each cell's first trial (six cameras and the GelSight preview): `{runs}/videos/` "
              "(not committed; `vital eval --policy <cell>.pt --video DIR --video-seeds S` films any trial)."]
     path = docs / f"{name}.md"

@@ -53,6 +53,10 @@ class Task:
         """Privileged object state for scripted operators: name -> pose (x, y, z, qw, qx, qy, qz)."""
         raise NotImplementedError
 
+    def milestones(self, data: mujoco.MjData) -> dict[str, bool]:
+        """Stages of the task that hold now, in task order (for evaluation: how far a failed trial got)."""
+        return {}
+
     # helpers shared by the tasks -------------------------------------------------------------
 
     def touching(self, data: mujoco.MjData, body_id: int, geom_id: int) -> bool:

@@ -75,6 +75,16 @@ class StackTask(Task):
             return Outcome(success=True, reason="stacked")
         return Outcome()
 
+    def milestones(self, data: mujoco.MjData) -> dict[str, bool]:
+        """lifted: the top block held 1 cm above the table; over_base: held with its centre over the
+        lower block's footprint; stacked: success."""
+        top, bottom = data.xpos[self.top], data.xpos[self.bottom]
+        held = self.grasped(data, self.top)
+        local = data.xmat[self.bottom].reshape(3, 3).T @ (top - bottom)
+        return {"lifted": held and top[2] > self.top_half[2] + 0.01,
+                "over_base": held and abs(local[0]) <= self.bottom_half[0] and abs(local[1]) <= self.bottom_half[1],
+                "stacked": self.judge(data).success}
+
     def objects(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
         return {"top": pose(data, self.top), "bottom": pose(data, self.bottom),
                 "top_half": self.top_half.copy(), "bottom_half": self.bottom_half.copy()}

@@ -170,6 +170,15 @@ class UsbPlug(Task):
             return Outcome(unrecoverable=True, reason=f"dropped plug ({where})")
         return Outcome()
 
+    def milestones(self, data: mujoco.MjData) -> dict[str, bool]:
+        """lifted: held clear of the holder; at_port: tip within 3 mm of the port's axis and 5 mm of
+        the hub top (where the rim and compliance can guide it in); plugged: success."""
+        tip = data.site_xpos[self.tip]
+        held = self.grasped(data, self.plug)
+        return {"lifted": held and tip[2] > HOLDER_TOP + 0.01,
+                "at_port": held and np.linalg.norm(tip[:2] - TARGET_PORT[:2]) < 0.003 and tip[2] < HUB_TOP + 0.005,
+                "plugged": self.judge(data).success}
+
     def objects(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
         return {"plug": pose(data, self.plug), "plug_tip": data.site_xpos[self.tip].copy(),
                 "target_port": TARGET_PORT.copy(), "holder": np.array([*HOLDER_POS, HOLDER_TOP])}
