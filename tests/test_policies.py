@@ -110,13 +110,14 @@ def test_noise_schedule_is_diffusers_cosine_ddpm():
     assert len(scheduler.timesteps) == 10
 
 
-# Diffusion Policy needs far more steps than a CI run has to follow a demo to centimetres (after 200
-# steps its sampled goals are still tens of cm off), so for it only the loss is checked here.
-@pytest.mark.parametrize("name, steps, threshold, tolerance", [("act", 100, 0.5, 0.04), ("diffusion", 200, 0.7, None)])
+# Diffusion Policy learns the denoising far more slowly than ACT its regression: after 200 steps its
+# sampled goals are still tens of cm off, after 2000 (about 3 minutes here) within 4 cm.
+@pytest.mark.parametrize("name, steps, threshold, tolerance", [("act", 100, 0.5, 0.04), ("diffusion", 2000, 0.08, 0.05)])
 def test_overfits_one_demonstration_and_follows_it_in_the_lab(name, steps, threshold, tolerance, small_bags, tmp_path):
     """Loss (mean of the last 25 steps; ACT: L1 + 10 KL, DP: noise MSE) falls below the threshold,
     and in the lab the first goals stay within ``tolerance`` m of the demonstrated ones and head
-    the same way (a CI-sized training run learns the motion, not the millimetres)."""
+    the same way (a CI-sized training run learns the motion, not the millimetres; DP samples with
+    its default DDPM sampler)."""
     # one demo to memorise: validation on none, cameras and tactile as in a visuotactile policy
     root = tmp_path / "one"
     demo = sorted((small_bags / "usb_plug").glob("episode_*"))[0]
@@ -139,8 +140,6 @@ def test_overfits_one_demonstration_and_follows_it_in_the_lab(name, steps, thres
             errors.append(np.linalg.norm(goal[:3] - episode.goal[t, :3]))
             obs, _ = lab.step(goal)
     assert all(np.isfinite(errors))
-    if tolerance is None:
-        return
     assert max(errors) < tolerance, errors
     moved, demonstrated = obs["ee_pos"] - start, episode.state[8, :3] - episode.state[0, :3]
     assert moved @ demonstrated / (np.linalg.norm(moved) * np.linalg.norm(demonstrated)) > 0.7
