@@ -49,6 +49,7 @@ def test_scripted_operator_succeeds(lab, task, seed):
     assert len(names) == 3 and set(first_reached) == set(names), first_reached
     steps = [first_reached[k] for k in names]
     assert steps == sorted(steps) and steps[-1] == result["steps"]
+    assert all(type(v) is bool for v in lab.milestones().values())  # plain bools: they go to JSON
 
 
 def test_usb_milestones_on_hand_made_states(lab):

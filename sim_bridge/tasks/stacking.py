@@ -81,9 +81,9 @@ class StackTask(Task):
         top, bottom = data.xpos[self.top], data.xpos[self.bottom]
         held = self.grasped(data, self.top)
         local = data.xmat[self.bottom].reshape(3, 3).T @ (top - bottom)
-        return {"lifted": held and top[2] > self.top_half[2] + 0.01,
-                "over_base": held and abs(local[0]) <= self.bottom_half[0] and abs(local[1]) <= self.bottom_half[1],
-                "stacked": self.judge(data).success}
+        return {"lifted": bool(held and top[2] > self.top_half[2] + 0.01),
+                "over_base": bool(held and abs(local[0]) <= self.bottom_half[0] and abs(local[1]) <= self.bottom_half[1]),
+                "stacked": bool(self.judge(data).success)}
 
     def objects(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
         return {"top": pose(data, self.top), "bottom": pose(data, self.bottom),

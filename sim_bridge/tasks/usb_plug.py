@@ -175,9 +175,9 @@ class UsbPlug(Task):
         the hub top (where the rim and compliance can guide it in); plugged: success."""
         tip = data.site_xpos[self.tip]
         held = self.grasped(data, self.plug)
-        return {"lifted": held and tip[2] > HOLDER_TOP + 0.01,
-                "at_port": held and np.linalg.norm(tip[:2] - TARGET_PORT[:2]) < 0.003 and tip[2] < HUB_TOP + 0.005,
-                "plugged": self.judge(data).success}
+        return {"lifted": bool(held and tip[2] > HOLDER_TOP + 0.01),
+                "at_port": bool(held and np.linalg.norm(tip[:2] - TARGET_PORT[:2]) < 0.003 and tip[2] < HUB_TOP + 0.005),
+                "plugged": bool(self.judge(data).success)}
 
     def objects(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
         return {"plug": pose(data, self.plug), "plug_tip": data.site_xpos[self.tip].copy(),
