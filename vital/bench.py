@@ -6,6 +6,7 @@ import os
 import time
 
 import cv2
+import mujoco
 import numpy as np
 from tqdm import tqdm
 
@@ -46,9 +47,11 @@ def bench_sim(task: str, height: int = 240, width: int = 320, seed: int = 0, rep
     for i in range(frames):
         lab.cameras.render(lab.data, CAMERA_NAMES[i % len(CAMERA_NAMES)])
     ms_per_frame = 1000 * (time.perf_counter() - start) / frames
+    controller_us, physics_us = _tick_split(lab, task, seed, goals[:100])
     lab.close()
     return {
         "task": task, "height": height, "width": width, "steps": len(goals), "cameras": len(CAMERA_NAMES),
+        "us_per_tick_controller": controller_us, "us_per_tick_physics": physics_us,
         "sim_seconds": sim_seconds,
         "physics_rtf": sim_seconds / physics,
         "cameras_rtf": sim_seconds / cameras,
@@ -57,6 +60,25 @@ def bench_sim(task: str, height: int = 240, width: int = 320, seed: int = 0, rep
         "ms_per_step_sensors": 1000 * sensors / len(goals),
         "ms_per_camera_frame": ms_per_frame,
     }
+
+
+def _tick_split(lab: Lab, task: str, seed: int, goals, calls: int = 5000) -> tuple[float, float]:
+    """Microseconds per 1 kHz tick in the impedance controller (torques computed and applied) and
+    in MuJoCo's ``mj_step1`` + ``mj_step2``, from the state after replaying ``goals`` (mid-task,
+    the plug in the fingers for usb_plug), holding the last goal."""
+    lab.config.render = lab.config.tactile = False
+    lab.reset(task, seed)
+    for goal in goals:
+        lab.step(goal)
+    controller, start = 0.0, time.perf_counter()
+    for _ in range(calls):  # Lab._tick, with the controller's share timed inside it
+        mujoco.mj_step1(lab.model, lab.data)
+        before = time.perf_counter()
+        lab.controller.apply()
+        controller += time.perf_counter() - before
+        mujoco.mj_step2(lab.model, lab.data)
+    physics = time.perf_counter() - start - controller
+    return 1e6 * controller / calls, 1e6 * physics / calls
 
 
 def bench_operators(tasks: list[str], episodes: int, first_seed: int = 0, goal_noise: float = 0.0,

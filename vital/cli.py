@@ -29,7 +29,8 @@ def _cmd_bench_sim(args: argparse.Namespace) -> int:
         _print_json(result)
     else:
         print(f"{args.task}: physics {result['physics_rtf']:.1f}x real time, with six cameras "
-              f"{result['sensors_rtf']:.1f}x; {result['ms_per_camera_frame']:.2f} ms per camera frame")
+              f"{result['sensors_rtf']:.1f}x; {result['ms_per_camera_frame']:.2f} ms per camera frame; per 1 kHz tick "
+              f"controller {result['us_per_tick_controller']:.0f} us, physics {result['us_per_tick_physics']:.0f} us")
     return 0
 
 
