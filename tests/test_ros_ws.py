@@ -100,7 +100,7 @@ def test_installed_nodes_come_up_and_stop_cleanly(install, tmp_path):
     episode = tmp_path / "cube_stack" / "episode_0000"
     wait_for(lambda: bags.salvageable(episode) > 0 if episode.is_dir() else False, 60,
              "the installed recorder to record what the installed sim and teleop publish")
-    time.sleep(1.0)
+    time.sleep(3.0)  # a few sensor frames to the monitor too, also on a loaded machine
     for p in procs.values():
         p.send_signal(signal.SIGINT)
     logs = {name: p.communicate(timeout=20)[0] for name, p in procs.items()}
