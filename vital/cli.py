@@ -247,7 +247,8 @@ def _add_learning_commands(sub, bench_sub) -> None:
     rep.add_argument("--max-steps", type=int, default=300)
     rep.add_argument("--workers", type=int, default=2, help="evaluation worker processes")
     rep.add_argument("--pretrain-set", action="append", metavar="KEY=VALUE", help="override a pretraining value")
-    rep.add_argument("--train-set", action="append", metavar="KEY=VALUE", help="override a policy value in every cell; act:KEY=VALUE or diffusion:KEY=VALUE for one policy")
+    rep.add_argument("--train-set", action="append", metavar="KEY=VALUE",
+                     help="override a policy value in every cell; act:KEY=VALUE or diffusion:KEY=VALUE for one policy")
     rep.add_argument("--no-video", action="store_true", help="do not film the first trial of each cell")
     rep.add_argument("--cache")
     rep.set_defaults(func=_cmd_reproduce)
