@@ -269,6 +269,18 @@ class Distributed:
     active: bool = False
 
     @classmethod
+    def start_run(cls, config, divided: str, out: Path) -> Distributed:
+        """How every training run starts: DDP from the environment, config field ``divided``
+        checked to split evenly among its processes, torch threads set, the output folder made."""
+        dist = cls.from_environment()
+        if getattr(config, divided) % dist.world:
+            raise ValueError(f"{divided}={getattr(config, divided)} must divide among {dist.world} processes")
+        if config.threads:
+            torch.set_num_threads(config.threads)
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        return dist
+
+    @classmethod
     def from_environment(cls) -> Distributed:
         world = int(os.environ.get("WORLD_SIZE", "1"))
         if world <= 1:
@@ -288,13 +300,8 @@ class Distributed:
 def pretrain(bags: Path, config: PretrainConfig, out: Path, cache_dir: Path | None = None,
              progress: bool = True, log=print) -> dict:
     """Run (or resume) pretraining; returns the metrics written to metrics.json."""
-    dist = Distributed.from_environment()
-    if config.episodes_per_step % dist.world:
-        raise ValueError(f"episodes_per_step={config.episodes_per_step} must divide among {dist.world} processes")
-    if config.threads:
-        torch.set_num_threads(config.threads)
+    dist = Distributed.start_run(config, "episodes_per_step", out)
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     min_length = (config.n_samples - 1) * config.dt_min + 1
     episodes = load_episodes(bags, Preprocessing.of(config), cache_dir, min_length=min_length)
     train, val = split_episodes(episodes, config.val_fraction, config.split_seed)

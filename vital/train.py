@@ -155,13 +155,8 @@ def train(policy_name: str, bags: Path, config, out: Path, cache_dir: Path | Non
           progress: bool = True, log=print) -> dict:
     """Train (or resume) a policy; returns its metrics (also stored in the checkpoint)."""
     cls = policy_class(policy_name)
-    dist = Distributed.from_environment()
-    if config.batch_size % dist.world:
-        raise ValueError(f"batch_size={config.batch_size} must divide among {dist.world} processes")
-    if config.threads:
-        torch.set_num_threads(config.threads)
+    dist = Distributed.start_run(config, "batch_size", out)
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     policy, optimiser, train_eps, val_eps = setup(policy_name, bags, config, cache_dir)
     log(f"training {cls.name} ({config.modality}, encoders: {config.encoders or 'random'}) on "
         f"{len(train_eps)} demonstrations, validating on {len(val_eps)}")
