@@ -23,20 +23,34 @@ def small_bags(tmp_path_factory):
     return root
 
 
+TINY_ACT = ["cameras=wrist,front", "image_size=32x48", "tactile_size=32x48", "hidden_dim=64", "feedforward_dim=128",
+            "encoder_layers=1", "decoder_layers=1", "heads=4", "horizon=10"]
+TINY_DIFFUSION = ["cameras=wrist,front", "image_size=32x48", "tactile_size=32x48", "down_dims=32,64",
+                  "step_embed_dim=32", "horizon=8", "n_action_steps=4", "warmup_steps=1"]
+
+
+def _tiny_checkpoint(name: str, overrides: list[str], bags, tmp_path_factory):
+    from vital.train import make_config, train
+
+    root = tmp_path_factory.mktemp(f"tiny_{name}")
+    checkpoint = root / f"{name}.pt"
+    overrides = overrides + ["steps=3", "val_every=3", "val_samples=4", "threads=1"]
+    train(name, bags, make_config(name, "cpu", "visuotactile", overrides=overrides), checkpoint,
+          cache_dir=root / "cache", progress=False, log=lambda *a: None)
+    return checkpoint
+
+
 @pytest.fixture(scope="session")
 def tiny_act(small_bags, tmp_path_factory):
     """A visuotactile ACT checkpoint (wrist and front cameras, 32 x 48 inputs, one layer each way)
     trained for 3 steps on small_bags: seconds, and enough to act."""
-    from vital.train import make_config, train
+    return _tiny_checkpoint("act", TINY_ACT, small_bags, tmp_path_factory)
 
-    overrides = ["cameras=wrist,front", "image_size=32x48", "tactile_size=32x48", "hidden_dim=64",
-                 "feedforward_dim=128", "encoder_layers=1", "decoder_layers=1", "heads=4", "horizon=10",
-                 "steps=3", "val_every=3", "val_samples=4", "threads=1"]
-    root = tmp_path_factory.mktemp("tiny_act")
-    checkpoint = root / "act.pt"
-    train("act", small_bags, make_config("act", "cpu", "visuotactile", overrides=overrides), checkpoint,
-          cache_dir=root / "cache", progress=False, log=lambda *a: None)
-    return checkpoint
+
+@pytest.fixture(scope="session")
+def tiny_diffusion(small_bags, tmp_path_factory):
+    """A visuotactile Diffusion Policy checkpoint of the same inputs (horizon 8, executing 4)."""
+    return _tiny_checkpoint("diffusion", TINY_DIFFUSION, small_bags, tmp_path_factory)
 
 
 @pytest.fixture(autouse=True)

@@ -1,9 +1,13 @@
 """The ROS graph acts as the in-process evaluation does: driven over real DDS by sim_node, camera_node
 and gelsight_node, policy_node publishes the goals that the same checkpoint's ``select_action`` gives
 in-process for the same observations, decoded from the recorded messages by the one function that
-policy_node uses (vital.lab_messages.observation_from_messages)."""
+policy_node uses (vital.lab_messages.observation_from_messages). Diffusion Policy plans ahead on
+policy_node's worker thread and in the foreground in-process; both draw their sampling noise from
+torch's generator seeded with the node's ``seed``."""
 
 import numpy as np
+import pytest
+import torch
 
 from ros_procs import node, stop, trigger, wait_for
 from sim_bridge import LabConfig
@@ -14,11 +18,13 @@ from vital import messages as msg
 from vital import topics as t
 from vital.train import load_policy
 
-CAMERAS = ("wrist", "front")  # the tiny_act checkpoint's
+CAMERAS = ("wrist", "front")  # the tiny checkpoints'
 STEPS = 20  # policy steps to compare
 
 
-def test_policy_node_publishes_the_in_process_policys_goals_for_the_same_observations(tiny_act, tmp_path):
+@pytest.mark.parametrize("checkpoint", ["tiny_act", "tiny_diffusion"])
+def test_policy_node_publishes_the_in_process_policys_goals_for_the_same_observations(checkpoint, request, tmp_path):
+    checkpoint = request.getfixturevalue(checkpoint)
     observed = [t.EE_POSE, t.GRIPPER_STATES, *(t.camera_compressed(c) for c in CAMERAS), t.TACTILE_STRAIN]
     recorded_topics = ",".join(f"'{topic}'" for topic in [*observed, t.GOAL_POSE])
     sim = node("sim_node", "task:=usb_plug", "seed:=3")
@@ -27,7 +33,8 @@ def test_policy_node_publishes_the_in_process_policys_goals_for_the_same_observa
     recorder = node("recorder_node", f"out:={tmp_path / 'bags'}", f"topics:=[{recorded_topics}]")
     trigger(t.RECORDER_START)
     steps_dir = tmp_path / "steps"
-    policy_node = node("policy_node", f"policy:={tiny_act}", "noise_std:=0.0", f"observation_log:={steps_dir}")
+    policy_node = node("policy_node", f"policy:={checkpoint}", "noise_std:=0.0", "seed:=5", "plan_ahead:=2",
+                       f"observation_log:={steps_dir}")
     wait_for(lambda: len(list(steps_dir.glob("step_*.npz"))) >= STEPS, 120, f"{STEPS} policy steps")
     stop(policy_node)
     stop(recorder, cameras, gelsight, sim)
@@ -37,8 +44,11 @@ def test_policy_node_publishes_the_in_process_policys_goals_for_the_same_observa
     recorded = {(topic, msg.stamp_ns(m.header)): m for topic, _, m in bags.read_messages(episode)}
     workspace = LabConfig()
     low, high = np.array([*workspace.workspace_low, 0.0]), np.array([*workspace.workspace_high, GRIPPER_MAX])
-    policy = load_policy(tiny_act)
+    policy = load_policy(checkpoint)
+    if policy.chunks is not None:
+        policy.plan_ahead(2, background=False)
     policy.reset()
+    torch.manual_seed(5)
     steps = [np.load(path) for path in sorted(steps_dir.glob("step_*.npz"))]
     for step in steps:
         used = {topic: recorded[topic, int(ns)] for topic, ns in zip(step["streams"], step["stamps_ns"])}

@@ -110,6 +110,33 @@ def test_noise_schedule_is_diffusers_cosine_ddpm():
     assert len(scheduler.timesteps) == 10
 
 
+
+def test_planning_ahead_in_the_background_acts_as_in_the_foreground(episodes):
+    """policy_node's plan-ahead thread and `vital eval --plan-ahead` (foreground) drive the lab
+    identically: a DP re-planning 2 ticks ahead, rolled out twice from the same seeds."""
+    torch.manual_seed(0)
+    policy, config = build("diffusion", "visuotactile", episodes)
+    policy.for_inference()
+
+    def rollout(background: bool) -> np.ndarray:
+        policy.plan_ahead(2, background=background)
+        torch.manual_seed(1)  # the denoising noise; the worker thread draws from the same generator
+        goals = []
+        with Lab(LabConfig(cameras=config.cameras, height=48, width=64)) as lab:
+            obs = lab.reset("usb_plug", 0)
+            policy.reset()
+            for _ in range(3 * config.n_action_steps):
+                goals.append(policy.select_action(obs))
+                obs, _ = lab.step(goals[-1])
+        policy.reset()
+        return np.array(goals)
+
+    foreground, background = rollout(False), rollout(True)
+    np.testing.assert_array_equal(foreground, background)
+    assert np.ptp(foreground[:, :3], axis=0).max() > 0  # the goals change: it is acting
+    with pytest.raises(ValueError, match="temporal ensembling .* cannot plan ahead"):
+        build("act", "vision", episodes)[0].plan_ahead(2)
+
 # Diffusion Policy learns the denoising far more slowly than ACT its regression: after 200 steps its
 # sampled goals are still tens of cm off, after 2000 (about 3 minutes here) within 4 cm.
 @pytest.mark.parametrize("name, steps, threshold, tolerance", [("act", 100, 0.5, 0.04), ("diffusion", 2000, 0.08, 0.05)])

@@ -6,7 +6,6 @@ import os
 import time
 
 import cv2
-import mujoco
 import numpy as np
 from tqdm import tqdm
 
@@ -66,6 +65,8 @@ def _tick_split(lab: Lab, task: str, seed: int, goals, calls: int = 5000) -> tup
     """Microseconds per 1 kHz tick in the impedance controller (torques computed and applied) and
     in MuJoCo's ``mj_step1`` + ``mj_step2``, from the state after replaying ``goals`` (mid-task,
     the plug in the fingers for usb_plug), holding the last goal."""
+    import mujoco
+
     lab.config.render = lab.config.tactile = False
     lab.reset(task, seed)
     for goal in goals:
@@ -292,11 +293,14 @@ def _lab_in_real_time(stop, task: str = "usb_plug") -> None:
             seed += 1
 
 
-def bench_policy(path, steps: int = 60, threads: int = 1, task: str = "usb_plug") -> dict:
+def bench_policy(path, steps: int = 60, threads: int = 1, task: str = "usb_plug", plan_ahead: int = 0) -> dict:
     """Inference latency of ``policy.select_action`` per 10 Hz control step on live lab
     observations: alone, and beside the lab running in real time in another process (the load
     policy_node shares the machine with: physics, six cameras, GelSight). The top-level p50_ms /
-    p95_ms are the latter, the deployment case."""
+    p95_ms are the latter, the deployment case. With ``plan_ahead`` (ticks) chunks are planned
+    ahead on a worker thread as policy_node does (`ChunkQueue`), the steps are paced at 10 Hz so
+    that the worker has the time between them, and the plans' own durations and how many were
+    late (a tick had to wait for one) are reported too."""
     import multiprocessing
 
     import torch
@@ -306,9 +310,23 @@ def bench_policy(path, steps: int = 60, threads: int = 1, task: str = "usb_plug"
     torch.set_num_threads(threads)
     policy = load_policy(path)
     cfg = policy.config
+    if plan_ahead:
+        policy.plan_ahead(plan_ahead, background=True)
+    plan_ms = []
+    predict_chunk = policy.predict_chunk
+
+    def timed_predict_chunk(batch):
+        start = time.perf_counter()
+        chunk = predict_chunk(batch)
+        plan_ms.append(1000 * (time.perf_counter() - start))
+        return chunk
+
+    policy.predict_chunk = timed_predict_chunk
 
     def measure() -> dict:
-        times = []
+        times, tick = [], time.monotonic()
+        late_before = policy.chunks.late_plans if plan_ahead else 0
+        plan_ms.clear()
         with Lab(LabConfig(height=240, width=320, tactile=cfg.uses_tactile)) as lab:
             obs = lab.reset(task, 0)
             policy.reset()
@@ -320,9 +338,17 @@ def bench_policy(path, steps: int = 60, threads: int = 1, task: str = "usb_plug"
                 if info["done"]:
                     obs = lab.reset(task, info["step"])
                     policy.reset()
+                if plan_ahead:
+                    tick += 0.1
+                    time.sleep(max(0.0, tick - time.monotonic()))
+            policy.reset()
         times = np.array(times[1:])  # the first call builds lazily
-        return {"p50_ms": float(np.percentile(times, 50)), "p95_ms": float(np.percentile(times, 95)),
-                "max_ms": float(times.max())}
+        result = {"p50_ms": float(np.percentile(times, 50)), "p95_ms": float(np.percentile(times, 95)),
+                  "max_ms": float(times.max())}
+        if plan_ahead:
+            result.update(plans=len(plan_ms), late_plans=policy.chunks.late_plans - late_before,
+                          plan_p50_ms=float(np.percentile(plan_ms, 50)), plan_p95_ms=float(np.percentile(plan_ms, 95)))
+        return result
 
     alone = measure()
     context = multiprocessing.get_context("spawn")
@@ -336,5 +362,5 @@ def bench_policy(path, steps: int = 60, threads: int = 1, task: str = "usb_plug"
         stop.set()
         load.join(30)
     return {"policy": policy.name, "modality": cfg.modality, "threads": threads, "steps": steps,
-            "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", ""), **beside, "alone": alone,
-            "beside_lab": beside}
+            "plan_ahead": plan_ahead, "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", ""), **beside,
+            "alone": alone, "beside_lab": beside}

@@ -133,7 +133,7 @@ def _cmd_bench_train(args: argparse.Namespace) -> int:
 def _cmd_bench_policy(args: argparse.Namespace) -> int:
     from .bench import bench_policy
 
-    result = bench_policy(Path(args.policy), steps=args.steps, threads=args.threads)
+    result = bench_policy(Path(args.policy), steps=args.steps, threads=args.threads, plan_ahead=args.plan_ahead)
     if args.json:
         _print_json(result)
     else:
@@ -150,7 +150,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         raise ValueError(f"--video-seeds takes trial seeds separated by commas (1000,1003), got {args.video_seeds!r}") from None
     result = evaluate(Path(args.policy), args.task, trials=args.trials, noise=args.noise, pad=args.pad,
                       first_seed=args.first_seed, workers=args.workers,
-                      video_dir=Path(args.video) if args.video else None, video_seeds=video_seeds)
+                      video_dir=Path(args.video) if args.video else None, video_seeds=video_seeds,
+                      plan_ahead=args.plan_ahead)
     if args.json:
         _print_json(result)
     else:
@@ -227,6 +228,8 @@ def _add_learning_commands(sub, bench_sub) -> None:
     ev.add_argument("--workers", type=int, default=2)
     ev.add_argument("--video", metavar="DIR", help="film chosen trials: MP4s of the six cameras and the GelSight here")
     ev.add_argument("--video-seeds", metavar="SEEDS", help="trial seeds to film, e.g. 1000,1003 (default: the first trial's)")
+    ev.add_argument("--plan-ahead", type=int, default=0, metavar="TICKS",
+                    help="plan queued chunks (DP) this many ticks ahead, as policy_node does (its default: 2)")
     ev.add_argument("--json", action="store_true")
     ev.set_defaults(func=_cmd_eval)
 
@@ -257,6 +260,8 @@ def _add_learning_commands(sub, bench_sub) -> None:
     pol.add_argument("--policy", required=True, help="policy checkpoint")
     pol.add_argument("--steps", type=int, default=60)
     pol.add_argument("--threads", type=int, default=1, help="torch threads (policy_node's default: 1)")
+    pol.add_argument("--plan-ahead", type=int, default=0,
+                     help="plan queued chunks this many ticks ahead on a worker thread, as policy_node does")
     pol.add_argument("--json", action="store_true")
     pol.set_defaults(func=_cmd_bench_policy)
 

@@ -98,8 +98,10 @@ class TrialVideo:
 
 
 def run_trial(policy_path: str, task: str, seed: int, noise: float = 0.0025, pad: str = "test",
-              max_steps: int = 300, video: str | None = None) -> Trial:
-    """One seeded rollout of the policy in a fresh lab; with ``video`` (a path) also its MP4."""
+              max_steps: int = 300, video: str | None = None, plan_ahead: int = 0) -> Trial:
+    """One seeded rollout of the policy in a fresh lab; with ``video`` (a path) also its MP4. With
+    ``plan_ahead`` (ticks) queued chunks are planned ahead as policy_node does (`ChunkQueue`); the
+    lab waits for each step, so planning in the foreground gives the node's goals."""
     import torch
 
     from sim_bridge import Lab, LabConfig
@@ -109,6 +111,8 @@ def run_trial(policy_path: str, task: str, seed: int, noise: float = 0.0025, pad
 
     torch.set_num_threads(1)
     policy = load_policy(policy_path)
+    if plan_ahead:
+        policy.plan_ahead(plan_ahead, background=False)
     cfg = policy.config
     rng = np.random.default_rng([seed, NOISE_SEED])
     strains = []
@@ -167,20 +171,23 @@ def video_paths(video_dir: Path | None, video_seeds, task: str, seeds: range) ->
 
 def evaluate(policy_path: Path, task: str, trials: int = 20, noise: float = 0.0025, pad: str = "test",
              first_seed: int = 1000, workers: int = 2, max_steps: int = 300, video_dir: Path | None = None,
-             video_seeds=None) -> dict:
+             video_seeds=None, plan_ahead: int = 0) -> dict:
     """``trials`` rollouts with seeds first_seed, first_seed + 1, ... (distinct from the demos'
     seeds by default), in ``workers`` processes. With ``video_dir``, the trials whose seeds are in
-    ``video_seeds`` (default: the first trial's) are also filmed there as <task>_seed<seed>.mp4."""
+    ``video_seeds`` (default: the first trial's) are also filmed there as <task>_seed<seed>.mp4.
+    ``plan_ahead``: see `run_trial`."""
     from .train import load_policy
 
     policy = load_policy(policy_path)  # a clear error before any worker starts
+    if plan_ahead:
+        policy.plan_ahead(plan_ahead, background=False)
     seeds = range(first_seed, first_seed + trials)
     videos = video_paths(video_dir, video_seeds, task, seeds)
-    jobs = [(str(policy_path), task, seed, noise, pad, max_steps, videos.get(seed)) for seed in seeds]
+    jobs = [(str(policy_path), task, seed, noise, pad, max_steps, videos.get(seed), plan_ahead) for seed in seeds]
     if workers > 1:
         with multiprocessing.get_context("spawn").Pool(workers) as pool:
             results = pool.map(_trial, jobs)
     else:
         results = [_trial(job) for job in jobs]
     return {"policy": str(policy_path), "kind": policy.name, "modality": policy.config.modality, "task": task,
-            "noise": noise, "pad": pad, "first_seed": first_seed, **summarize(results)}
+            "noise": noise, "pad": pad, "first_seed": first_seed, "plan_ahead": plan_ahead, **summarize(results)}

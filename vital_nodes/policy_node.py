@@ -6,7 +6,11 @@ teleop_node. Goals get optional Gaussian noise (``noise_std``, m; the paper's ev
 are clamped to the workspace and gripper range, and are never NaN. When a needed stream is missing
 or older than ``stale_after`` s the node holds the current pose, warns once, and resumes when the
 data returns. ``~/reset`` (std_srvs/Trigger) starts a new episode (clears ensembling / queues).
-With ``observation_log`` (a folder), each policy step is saved there as step_NNNN.npz: what the
+A policy that executes queued chunks (DP: 8 of 20) plans the next one ``plan_ahead`` ticks before
+the queue runs out, on a worker thread, and skips the goals for the ticks that have passed
+(`vital.policies.chunking`), so that no tick waits for a whole re-plan; 0 re-plans in the tick that
+needs it, as `vital eval` does by default. ACT's temporal ensembling needs a chunk every tick and
+does not plan ahead. With ``observation_log`` (a folder), each policy step is saved there as step_NNNN.npz: what the
 policy was given and returned, and which messages that came from (for tests and debugging).
 """
 
@@ -39,6 +43,7 @@ class PolicyNode(Node):
         self.declare_parameter("stale_after", 0.3)
         self.declare_parameter("seed", 0)
         self.declare_parameter("threads", 1)  # on 2 shared cores one thread is fastest (docs/benchmarks.md)
+        self.declare_parameter("plan_ahead", 2)  # ticks; DP's re-plan takes longer than one tick here
         self.declare_parameter("observation_log", "")
         p = lambda name: self.get_parameter(name).value  # noqa: E731
         if not p("policy"):
@@ -47,10 +52,13 @@ class PolicyNode(Node):
             raise ValueError("policy_node: noise_std must be >= 0, rate_hz and stale_after > 0")
         torch.set_num_threads(p("threads"))
         self.policy = load_policy(p("policy"))
+        if self.policy.chunks is not None:
+            self.policy.plan_ahead(p("plan_ahead"), background=True)
         self.policy.reset()
         cfg = self.policy.config
         self.noise_std, self.stale_after = p("noise_std"), p("stale_after")
-        self.rng = np.random.default_rng(p("seed"))
+        self.rng = np.random.default_rng(p("seed"))  # the goal noise
+        torch.manual_seed(p("seed"))  # DP's sampling noise
         self.observation_log = Path(p("observation_log")) if p("observation_log") else None
         if self.observation_log:
             self.observation_log.mkdir(parents=True, exist_ok=True)
@@ -73,8 +81,9 @@ class PolicyNode(Node):
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.holding, self._reported = True, []  # hold until every stream has arrived
         self.create_timer(1.0 / p("rate_hz"), self._step)
-        self.get_logger().info(f"{self.policy.name} ({cfg.modality}) from {p('policy')}, noise {self.noise_std} m, "
-                               f"listening to {len(streams)} streams")
+        ahead = f", planning {p('plan_ahead')} ticks ahead" if self.policy.chunks is not None else ""
+        self.get_logger().info(f"{self.policy.name} ({cfg.modality}) from {p('policy')}, noise {self.noise_std} m"
+                               f"{ahead}, listening to {len(streams)} streams")
 
     def _on_message(self, topic: str, data: bytes) -> None:
         self.latest[topic] = (time.monotonic(), msg.deserialize(data, t.TYPES[topic]))

@@ -21,6 +21,7 @@ from torch import nn
 
 from ..dataset import fit
 from ..features import CAMERA_NAMES
+from .chunking import ChunkQueue
 
 MODALITIES = ("vision", "visuotactile", "tactile")
 
@@ -105,6 +106,7 @@ class Policy(nn.Module):
 
     name = ""
     config_class = PolicyConfig
+    chunks: ChunkQueue | None = None  # set by policies that execute queued chunks (DP; ACT without ensembling)
 
     def __init__(self, config: PolicyConfig, stats: dict) -> None:
         super().__init__()
@@ -121,6 +123,13 @@ class Policy(nn.Module):
 
     def predict_chunk(self, batch: dict) -> torch.Tensor:
         raise NotImplementedError
+
+    def plan_ahead(self, ticks: int, background: bool = True) -> None:
+        """Plan each chunk ``ticks`` ticks before the queue runs out, on a worker thread with
+        ``background`` (`ChunkQueue`); 0 plans when the queue is empty, as trained and evaluated."""
+        if self.chunks is None:
+            raise ValueError(f"{self.name} with temporal ensembling predicts a chunk every tick: it cannot plan ahead")
+        self.chunks = ChunkQueue(self, self.chunks.execute, ticks, background)
 
     def vision_encoders(self) -> list[nn.Module]:
         """The ResNet-18s that read camera images (ACT: one shared; DP: one per camera)."""

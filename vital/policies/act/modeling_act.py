@@ -20,6 +20,7 @@ from torch import nn
 from ...encoders import FEATURE_DIM, ResNet18
 from ...features import ACTION_DIM, STATE_DIM
 from ..base import Policy
+from ..chunking import ChunkQueue
 from .configuration_act import ACTConfig
 
 
@@ -104,7 +105,7 @@ class ACTPolicy(Policy):
         self.vae_out = nn.Linear(d, 2 * config.latent_dim)
         self.register_buffer("vae_positions", sine_positions_1d(2 + config.horizon, d), persistent=False)
         self.ensembler = TemporalEnsembler(config.horizon, config.ensemble_k, config.ensembling)
-        self._queue: list[np.ndarray] = []
+        self.chunks = ChunkQueue(self, config.horizon) if config.ensembling == "none" else None
 
     # --- tokens ------------------------------------------------------------------------------
 
@@ -169,12 +170,11 @@ class ACTPolicy(Policy):
 
     def reset(self) -> None:
         self.ensembler.reset()
-        self._queue = []
+        if self.chunks:
+            self.chunks.reset()
 
     @torch.no_grad()
     def select_action(self, obs: dict) -> np.ndarray:
-        if self.config.ensembling == "none":
-            if not self._queue:
-                self._queue = list(self.predict_chunk(self.observation_batch(obs))[0].numpy())
-            return self._queue.pop(0)
+        if self.chunks:
+            return self.chunks(obs)
         return self.ensembler(self.predict_chunk(self.observation_batch(obs))[0].numpy())

@@ -21,6 +21,7 @@ from torch import nn
 from ...encoders import FEATURE_DIM, ResNet18
 from ...features import ACTION_DIM, STATE_DIM
 from ..base import Policy
+from ..chunking import ChunkQueue
 from .configuration_diffusion import DiffusionConfig
 
 
@@ -142,7 +143,7 @@ class DiffusionPolicy(Policy):
                                       config.step_embed_dim)
         self.train_scheduler = make_scheduler(config)
         self.sampler = make_scheduler(config, config.sampler)
-        self._queue: list[np.ndarray] = []
+        self.chunks = ChunkQueue(self, config.n_action_steps)
 
     def _condition(self, batch: dict) -> torch.Tensor:
         parts = [self.norm.state(batch["state"])]
@@ -182,11 +183,8 @@ class DiffusionPolicy(Policy):
         return self._from_unit(x)
 
     def reset(self) -> None:
-        self._queue = []
+        self.chunks.reset()
 
     @torch.no_grad()
     def select_action(self, obs: dict) -> np.ndarray:
-        if not self._queue:
-            chunk = self.predict_chunk(self.observation_batch(obs))[0].numpy()
-            self._queue = list(chunk[: self.config.n_action_steps])
-        return self._queue.pop(0)
+        return self.chunks(obs)
