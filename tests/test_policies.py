@@ -2,6 +2,10 @@
 overfitting real demonstrations and rolling out in the lab."""
 
 import math
+import os
+import re
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -195,3 +199,24 @@ def test_training_step_profile_accounts_for_every_stage(name, small_bags, tmp_pa
         assert result["peak_rss_mb"] > 100
     assert trained["stages_ms"]["encoders_forward"] > 0 and trained["stages_ms"]["encoders_backward"] > 0
     assert frozen["stages_ms"]["encoders_forward"] > 0 and frozen["stages_ms"]["encoders_backward"] == 0
+
+
+@pytest.mark.parametrize("name", list(POLICIES))
+def test_ddp_training_keeps_both_processes_in_step(name, small_bags, tmp_path):
+    """`vital train` under torchrun, two gloo processes: each takes half of every batch and the
+    gradients are averaged, so both end each step with the same weights. Same seeds and the same
+    held-out windows then give both the same validation loss, which unsynchronised processes (each
+    stepping on its own half, at a high learning rate) would not; rank 0's checkpoint loads."""
+    sets = [arg for s in TINY[name] + ["threads=1", "batch_size=4", "lr=1e-2", "lr_backbone=1e-2", "val_every=2",
+                                        "val_samples=4"] for arg in ("--set", s)]
+    logs = tmp_path / "logs"
+    subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
+                    f"--log-dir={logs}", "--redirects=3", "-m", "vital", "train", name, "--bags", str(small_bags),
+                    "--modality", "visuotactile", "--encoders", "none", "--profile", "cpu", "--steps", "2",
+                    "--cache", str(tmp_path / "cache"), "--out", str(tmp_path / "policy.pt"), *sets],
+                   check=True, env={**os.environ, "OMP_NUM_THREADS": "1"}, capture_output=True, timeout=600)
+    outputs = sorted(logs.glob("*/attempt_0/*/stdout.log"))
+    reported = [re.findall(r"step 2: train loss \S+, val loss (\S+)", path.read_text()) for path in outputs]
+    assert len(outputs) == 2 and all(len(r) == 1 for r in reported), reported
+    assert reported[0] == reported[1]
+    assert load_policy(tmp_path / "policy.pt", "visuotactile").name == name
