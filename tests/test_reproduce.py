@@ -1,10 +1,14 @@
 """`vital reproduce` end to end on a tiny grid: real bags, pretraining, training, evaluation in the
-lab, the report; a second run skips every finished cell."""
+lab, the report; a second run skips every finished cell. The paper's claims judged on hand-made cells."""
 
 import json
+import math
 
 import pytest
 
+from vital.claims import CLAIMS, check, claims_table
+from vital.cli import main
+from vital.evaluate import Trial, summarize
 from vital.reproduce import Cell, cells, load_results, overrides_for, report_table, reproduce
 
 TINY_PRETRAIN = ["steps=4", "val_every=4", "val_sets=2", "n_samples=5", "episodes_per_step=2", "dt_min=3",
@@ -51,6 +55,12 @@ def test_tiny_grid_end_to_end_then_resumes(small_bags, tmp_path):
     assert any("(finished)" in line for line in lines)  # pretraining is not rerun either
     assert {p.name: p.stat().st_mtime_ns for p in runs.iterdir() if p.name in stamps} == stamps
 
+    # --report-only rewrites the report from the finished cells and runs nothing
+    assert main(["reproduce", "--task", "usb_plug", "--runs", str(runs), "--docs", str(tmp_path / "again"),
+                 "--report-only"]) == 0
+    assert report_table("usb_plug", results) in (tmp_path / "again" / "usb_plug_cpu.md").read_text()
+    assert {p.name: p.stat().st_mtime_ns for p in runs.iterdir() if p.name in stamps} == stamps
+
 
 def test_grid_order_and_override_prefixes():
     grid = cells()
@@ -61,3 +71,42 @@ def test_grid_order_and_override_prefixes():
         overrides_for("act", ["dp:horizon=8"])
     with pytest.raises(ValueError, match="unknown modality touch"):
         cells(modalities=["touch"])
+
+
+def cell_summary(successes: int, strains, trials: int = 20) -> dict:
+    """`vital eval`'s summary of hand-made trial records."""
+    return summarize([Trial(1000 + i, i < successes, False, "plugged in" if i < successes else "step limit", 100,
+                            float(strains[i]) if len(strains) > 1 else float(strains[0])) for i in range(trials)])
+
+
+def test_claims_are_judged_by_the_stated_rule_on_hand_made_cells():
+    by_claim = {claim.text: claim for claim in CLAIMS["usb_plug"]}
+    results = {
+        "act_vision_random": cell_summary(2, [0.30] * 10 + [0.32] * 10),
+        "act_vision_vital": cell_summary(15, [0.10] * 10 + [0.12] * 10),
+        "diffusion_vision_random": cell_summary(9, [0.2]),
+        "diffusion_vision_vital": cell_summary(12, [0.2]),
+        "act_visuotactile_random": cell_summary(18, [0.2]),
+        "act_visuotactile_vital": cell_summary(10, [0.2]),
+        "diffusion_tactile_random": cell_summary(0, [0.1]),
+        "diffusion_tactile_vital": cell_summary(1, [0.1]),
+    }
+    verdict = lambda text: check(by_claim[text], results)  # noqa: E731
+    act_vision = verdict("pretraining raises vision-only success (ACT)")
+    assert act_vision["measured"] == "2/20 -> 15/20" and act_vision["p"] < 1e-3 and act_vision["verdict"] == "reproduced"
+    assert verdict("pretraining raises vision-only success (DP)")["verdict"] == "same direction, not significant"
+    assert verdict("pretraining raises visuo-tactile success (ACT)")["verdict"] == "opposite direction, significant"
+    # Fisher's exact test by hand for 18/20 vs 10/20: the tables at least as extreme, both tails
+    tables = [(a, 28 - a) for a in range(8, 21) if 0 <= 28 - a <= 20]
+    prob = {a: math.comb(20, a) * math.comb(20, b) / math.comb(40, 28) for a, b in tables}
+    assert verdict("pretraining raises visuo-tactile success (ACT)")["p"] == pytest.approx(
+        sum(p for p in prob.values() if p <= prob[18] * (1 + 1e-9)))
+    strain = verdict("pretraining lowers the strain, vision-only (ACT)")
+    assert strain["verdict"] == "reproduced" and strain["measured"] == "0.310 -> 0.110 px (-65%)" and strain["p"] < 1e-3
+    assert verdict("pretraining lowers the strain, vision-only (DP)")["verdict"] == "no difference"
+    assert verdict("tactile-only DP never succeeds") == {"measured": "0/20 and 1/20", "p": None, "verdict": "contradicted"}
+    touch = verdict("touch raises success, random encoders (DP)")
+    assert touch["verdict"] == "not run" and "diffusion_visuotactile_random" in touch["measured"]
+    table = claims_table("usb_plug", results)
+    assert table.count("\n") == len(CLAIMS["usb_plug"]) + 1 and "| 2/20 -> 15/20 |" in table
+    assert "no claims" in claims_table("cube_stack", results)

@@ -167,11 +167,15 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     import shlex
 
-    from .reproduce import cells, reproduce
+    from .reproduce import cells, default_runs, reproduce, write_report
 
     split = lambda text: [x for x in text.split(",") if x]  # noqa: E731
     grid = cells(split(args.policies), split(args.modalities), split(args.encoders))
-    command = "vital " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    command = "vital " + " ".join(shlex.quote(a) for a in sys.argv[1:] if a != "--report-only")
+    if args.report_only:
+        runs = Path(args.runs) if args.runs else default_runs(args.task, args.profile)
+        print(f"report: {write_report(args.task, args.profile, runs, Path(args.docs), command)}")
+        return 0
     results = reproduce(args.task, args.profile, bags=Path(args.bags), runs=Path(args.runs) if args.runs else None,
                         docs=Path(args.docs), episodes=args.episodes, trials=args.trials, noise=args.noise,
                         pad=args.pad, max_steps=args.max_steps, workers=args.workers, grid=grid,
@@ -253,6 +257,7 @@ def _add_learning_commands(sub, bench_sub) -> None:
     rep.add_argument("--train-set", action="append", metavar="KEY=VALUE",
                      help="override a policy value in every cell; act:KEY=VALUE or diffusion:KEY=VALUE for one policy")
     rep.add_argument("--no-video", action="store_true", help="do not film the first trial of each cell")
+    rep.add_argument("--report-only", action="store_true", help="rewrite the report from the finished cells; run nothing")
     rep.add_argument("--cache")
     rep.set_defaults(func=_cmd_reproduce)
 

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import bags as bagfiles
+from .claims import PAPER, PAPER_STRAIN_CHANGE, claims_table
 from .evaluate import evaluate
 from .policies.base import MODALITIES
 
@@ -28,16 +29,6 @@ INITS = ("random", "vital")
 # The order cells run in: the paper's main comparisons first, so that a cut-short grid still
 # answers the headline questions (vision-only with and without pretraining, then visuo-tactile).
 ORDER = [(p, m) for m in MODALITIES for p in POLICIES]
-
-# The paper's success rates on the real robot (20 runs each), (random, VITaL). None: only in the
-# paper's figure, not its text. DP visuo-tactile follows from "+5 points, 20% fewer failures".
-PAPER = {
-    "usb_plug": {("act", "vision"): (0.20, 0.85), ("act", "visuotactile"): (0.90, 0.95),
-                 ("diffusion", "vision"): (0.45, 0.75), ("diffusion", "visuotactile"): (0.75, 0.80),
-                 ("diffusion", "tactile"): (0.0, 0.0), ("act", "tactile"): None},
-}
-PAPER_STRAIN_CHANGE = {("act", "visuotactile"): -0.08, ("diffusion", "visuotactile"): -0.13,
-                       ("act", "vision"): -0.20, ("diffusion", "vision"): -0.17}
 
 
 @dataclass(frozen=True)
@@ -82,6 +73,10 @@ def ensure_demos(bags: Path, task: str, episodes: int, log=print) -> Path:
     return folder
 
 
+def default_runs(task: str, profile: str) -> Path:
+    return Path(f"runs/reproduce/{task}_{profile}")
+
+
 def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | None = None,
               docs: Path = Path("docs/results"), episodes: int = 100, trials: int = 20, noise: float = 0.0025,
               pad: str = "test", max_steps: int = 300, workers: int = 2, grid: list[Cell] | None = None,
@@ -94,7 +89,7 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
     from .train import make_config as train_config
     from .train import train
 
-    runs = Path(runs or f"runs/reproduce/{task}_{profile}")
+    runs = Path(runs or default_runs(task, profile))
     runs.mkdir(parents=True, exist_ok=True)
     grid = cells() if grid is None else grid
     folder = ensure_demos(bags, task, episodes, log)
@@ -252,7 +247,11 @@ def write_report(task: str, profile: str, runs: Path, docs: Path, command: str =
                  f"{protocol['max_steps']} steps. Success: measured rate [Wilson 95% interval]. Strain: median over "
                  "trials of the mean |tangential strain| per step (px); the paper's change from pretraining in "
                  "brackets.", ""]
-    text += [report_table(task, results), "", f"![success rates]({name}.png)", "", "## Cells", ""]
+    text += [report_table(task, results), "", f"![success rates]({name}.png)", "",
+             "## The paper's claims, checked", "",
+             "Success compared by Fisher's exact test, strain by the Mann-Whitney U test on the per-trial "
+             "strains (both two-sided); reproduced = the paper's direction with p < 0.05 (`vital/claims.py`).", "",
+             claims_table(task, results), "", "## Cells", ""]
     for cell_name, r in results.items():
         reasons = ", ".join(f"{k}: {v}" for k, v in r["failure_reasons"].items()) or "none"
         train = r.get("train", {})
