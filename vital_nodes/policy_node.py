@@ -5,7 +5,7 @@ GelSight map, EE pose and gripper), runs a 10 Hz timer, and publishes goals on t
 teleop_node. Goals get optional Gaussian noise (``noise_std``, m; the paper's evaluation: 0.0025),
 are clamped to the workspace and gripper range, and are never NaN. When a needed stream is missing
 or older than ``stale_after`` s the node holds the current pose, warns once, and resumes when the
-data returns. ``~/reset`` (std_srvs/Trigger) starts a new episode (clears ensembling / queues).
+data returns, re-planning from the fresh data (the policy is reset). ``~/reset`` (std_srvs/Trigger) starts a new episode (clears ensembling / queues).
 A policy that executes queued chunks (DP: 8 of 20) plans the next one ``plan_ahead`` ticks before
 the queue runs out, on a worker thread, and skips the goals for the ticks that have passed
 (`vital.policies.chunking`), so that no tick waits for a whole re-plan; 0 re-plans in the tick that
@@ -112,9 +112,10 @@ class PolicyNode(Node):
                 self.get_logger().warning(f"holding: no recent data on {', '.join(missing)}")
                 self.holding, self._reported = True, missing
             return
-        if self.holding:
+        if self.holding:  # start afresh: queued or ensembled goals were planned before the gap
             self.get_logger().info("every sensor stream is live; resuming the policy")
             self.holding, self._reported = False, []
+            self.policy.reset()
         obs = self._observation()
         action = np.asarray(self.policy.select_action(obs), dtype=float)
         goal = action.copy()

@@ -170,11 +170,11 @@ class ACTPolicy(Policy):
 
     def reset(self) -> None:
         self.ensembler.reset()
-        if self.chunks:
+        if self.chunks is not None:
             self.chunks.reset()
 
     @torch.no_grad()
     def select_action(self, obs: dict) -> np.ndarray:
-        if self.chunks:
+        if self.chunks is not None:
             return self.chunks(obs)
         return self.ensembler(self.predict_chunk(self.observation_batch(obs))[0].numpy())
