@@ -73,10 +73,11 @@ def test_grid_order_and_override_prefixes():
         cells(modalities=["touch"])
 
 
-def cell_summary(successes: int, strains, trials: int = 20) -> dict:
+def cell_summary(successes: int, strains, lifted: int = 0, trials: int = 20) -> dict:
     """`vital eval`'s summary of hand-made trial records."""
     return summarize([Trial(1000 + i, i < successes, False, "plugged in" if i < successes else "step limit", 100,
-                            float(strains[i]) if len(strains) > 1 else float(strains[0])) for i in range(trials)])
+                            float(strains[i]) if len(strains) > 1 else float(strains[0]),
+                            milestones={"lifted": i < max(lifted, successes)}) for i in range(trials)])
 
 
 def test_claims_are_judged_by_the_stated_rule_on_hand_made_cells():
@@ -84,7 +85,7 @@ def test_claims_are_judged_by_the_stated_rule_on_hand_made_cells():
     results = {
         "act_vision_random": cell_summary(2, [0.30] * 10 + [0.32] * 10),
         "act_vision_vital": cell_summary(15, [0.10] * 10 + [0.12] * 10),
-        "diffusion_vision_random": cell_summary(9, [0.2]),
+        "diffusion_vision_random": cell_summary(9, [0.2], lifted=10),
         "diffusion_vision_vital": cell_summary(12, [0.2]),
         "act_visuotactile_random": cell_summary(18, [0.2]),
         "act_visuotactile_vital": cell_summary(10, [0.2]),
@@ -94,7 +95,9 @@ def test_claims_are_judged_by_the_stated_rule_on_hand_made_cells():
     verdict = lambda text: check(by_claim[text], results)  # noqa: E731
     act_vision = verdict("pretraining raises vision-only success (ACT)")
     assert act_vision["measured"] == "2/20 -> 15/20" and act_vision["p"] < 1e-3 and act_vision["verdict"] == "reproduced"
-    assert verdict("pretraining raises vision-only success (DP)")["verdict"] == "same direction, not significant"
+    dp_vision = verdict("pretraining raises vision-only success (DP)")
+    assert dp_vision["verdict"] == "same direction, not significant"
+    assert dp_vision["milestones"] == "lifted 10 -> 12 (p 0.75)"
     assert verdict("pretraining raises visuo-tactile success (ACT)")["verdict"] == "opposite direction, significant"
     # Fisher's exact test by hand for 18/20 vs 10/20: the tables at least as extreme, both tails
     tables = [(a, 28 - a) for a in range(8, 21) if 0 <= 28 - a <= 20]

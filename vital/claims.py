@@ -69,6 +69,11 @@ CLAIMS = {
 }
 
 
+def _fisher(a: int, n: int, b: int, m: int) -> float:
+    """Two-sided p of Fisher's exact test: a of n against b of m."""
+    return float(fisher_exact([[a, n - a], [b, m - b]]).pvalue)
+
+
 def _comparison(difference: float, p: float) -> str:
     if difference == 0:
         return "no difference"
@@ -79,7 +84,8 @@ def _comparison(difference: float, p: float) -> str:
 
 def check(claim: Claim, results: dict[str, dict]) -> dict:
     """{"measured": text, "p": p-value or None, "verdict": text} of one claim on evaluated cells
-    (`vital eval` summaries by cell name, with per-trial records)."""
+    (`vital eval` summaries by cell name, with per-trial records); success comparisons also give
+    "milestones": how many trials of each cell reached each stage of the task, with Fisher's p."""
     missing = [name for name in claim.cells if name not in results]
     if missing:
         return {"measured": "not run: " + ", ".join(missing), "p": None, "verdict": "not run"}
@@ -90,8 +96,12 @@ def check(claim: Claim, results: dict[str, dict]) -> dict:
         return {"measured": measured, "p": None, "verdict": "reproduced" if not any(wins) else "contradicted"}
     if claim.kind == "higher success":
         (a, b), (n, m) = wins, (cells[0]["trials"], cells[1]["trials"])
-        p = float(fisher_exact([[a, n - a], [b, m - b]]).pvalue)
-        return {"measured": f"{a}/{n} -> {b}/{m}", "p": p, "verdict": _comparison(b / m - a / n, p)}
+        p = _fisher(a, n, b, m)
+        stages = [(stage, cells[0]["milestones"][stage], cells[1]["milestones"].get(stage, 0))
+                  for stage in cells[0].get("milestones", {})]
+        reached = ", ".join(f"{stage} {x} -> {y} (p {_fisher(x, n, y, m):.2g})" for stage, x, y in stages)
+        return {"measured": f"{a}/{n} -> {b}/{m}", "p": p, "verdict": _comparison(b / m - a / n, p),
+                "milestones": reached}
     if claim.kind == "lower strain":
         before, after = ([t["strain"] for t in r["per_trial"]] for r in cells)
         p = float(mannwhitneyu(before, after, alternative="two-sided").pvalue)
@@ -106,9 +116,11 @@ def claims_table(task: str, results: dict[str, dict]) -> str:
     """The task's claims as a Markdown table, or a line saying there are none."""
     if task not in CLAIMS:
         return f"The paper states no claims about {task} that this grid checks."
-    lines = ["| the paper's claim | paper | measured here | p | verdict |", "|---|---|---|---|---|"]
+    lines = ["| the paper's claim | paper | measured here | p | verdict | trials reaching each stage (p) |",
+             "|---|---|---|---|---|---|"]
     for claim in CLAIMS[task]:
         outcome = check(claim, results)
         p = "" if outcome["p"] is None else f"{outcome['p']:.2g}"
-        lines.append(f"| {claim.text} | {claim.paper} | {outcome['measured']} | {p} | {outcome['verdict']} |")
+        lines.append(f"| {claim.text} | {claim.paper} | {outcome['measured']} | {p} | {outcome['verdict']} | "
+                     f"{outcome.get('milestones', '')} |")
     return "\n".join(lines)
