@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -70,6 +71,11 @@ def _cmd_figure_gelsight(args: argparse.Namespace) -> int:
 
 # --- learning ------------------------------------------------------------------------------------
 
+def _first_process() -> bool:
+    """False in a torchrun job's other processes, so that a result is printed once."""
+    return os.environ.get("RANK", "0") == "0"
+
+
 def _cmd_pretrain(args: argparse.Namespace) -> int:
     from .pretrain import make_config, pretrain
 
@@ -80,9 +86,10 @@ def _cmd_pretrain(args: argparse.Namespace) -> int:
         overrides.append(f"init_weights={args.init_weights}")
     metrics = pretrain(Path(args.bags), make_config(args.profile, overrides), Path(args.out),
                        cache_dir=Path(args.cache) if args.cache else None)
-    print(f"retrieval top-1 (tactile -> camera among {1 / metrics['chance']:.0f}): "
-          f"{metrics['retrieval_top1_before']:.3f} before, {metrics['retrieval_top1_after']:.3f} after; "
-          f"encoders in {args.out}")
+    if _first_process():
+        print(f"retrieval top-1 (tactile -> camera among {1 / metrics['chance']:.0f}): "
+              f"{metrics['retrieval_top1_before']:.3f} before, {metrics['retrieval_top1_after']:.3f} after; "
+              f"encoders in {args.out}")
     return 0
 
 
@@ -110,8 +117,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
         overrides.append(f"steps={args.steps}")
     config = make_config(args.policy, args.profile, args.modality, args.encoders, overrides)
     metrics = train(args.policy, Path(args.bags), config, Path(args.out), cache_dir=Path(args.cache) if args.cache else None)
-    print(f"{args.policy} ({args.modality}): best validation loss {metrics.get('best_val_loss', float('nan')):.4f} "
-          f"at step {metrics.get('best_step')}; checkpoint {args.out}")
+    if _first_process():
+        print(f"{args.policy} ({args.modality}): best validation loss {metrics.get('best_val_loss', float('nan')):.4f} "
+              f"at step {metrics.get('best_step')}; checkpoint {args.out}")
     return 0
 
 
