@@ -112,4 +112,4 @@ def test_claims_are_judged_by_the_stated_rule_on_hand_made_cells():
     assert touch["verdict"] == "not run" and "diffusion_visuotactile_random" in touch["measured"]
     table = claims_table("usb_plug", results)
     assert table.count("\n") == len(CLAIMS["usb_plug"]) + 1 and "| 2/20 -> 15/20 |" in table
-    assert "no claims" in claims_table("cube_stack", results)
+    assert claims_table("cube_stack", {}).count("| not run |") == len(CLAIMS["cube_stack"]) == 6

@@ -39,7 +39,23 @@ class Claim:
     paper: str
 
 
+def _block_claims(task: str) -> list[Claim]:
+    """What the paper says of both block tasks (its figure gives the rates; its text only this)."""
+    claims = []
+    for policy, label in (("act", "ACT"), ("diffusion", "DP")):
+        for modality, words in (("visuotactile", "visuo-tactile"), ("vision", "vision-only")):
+            claims.append(Claim(f"pretraining raises {words} success ({label})", "higher success",
+                                (f"{policy}_{modality}_random", f"{policy}_{modality}_vital"), "raised (figure)"))
+    if task == "cube_stack":
+        claims += [Claim(f"touch lowers success without pretraining ({label})", "higher success",
+                         (f"{policy}_visuotactile_random", f"{policy}_vision_random"), "\"significantly decreased\"")
+                   for policy, label in (("act", "ACT"), ("diffusion", "DP"))]
+    return claims
+
+
 CLAIMS = {
+    "rect_stack": _block_claims("rect_stack"),
+    "cube_stack": _block_claims("cube_stack"),
     "usb_plug": [
         Claim("pretraining raises vision-only success (ACT)", "higher success",
               ("act_vision_random", "act_vision_vital"), "20% -> 85%"),
@@ -113,9 +129,7 @@ def check(claim: Claim, results: dict[str, dict]) -> dict:
 
 
 def claims_table(task: str, results: dict[str, dict]) -> str:
-    """The task's claims as a Markdown table, or a line saying there are none."""
-    if task not in CLAIMS:
-        return f"The paper states no claims about {task} that this grid checks."
+    """The task's claims as a Markdown table."""
     lines = ["| the paper's claim | paper | measured here | p | verdict | trials reaching each stage (p) |",
              "|---|---|---|---|---|---|"]
     for claim in CLAIMS[task]:
