@@ -47,10 +47,10 @@ def test_policy_node_publishes_the_in_process_policys_goals_for_the_same_observa
     policy = load_policy(checkpoint)
     if policy.chunks is not None:
         policy.plan_ahead(2, background=False)
-    policy.reset()
     torch.manual_seed(5)
     steps = [np.load(path) for path in sorted(steps_dir.glob("step_*.npz"))]
-    for step in steps:
+    unrecorded = []  # goals published before the recorder's subscription matched (volatile, as on a robot)
+    for i, step in enumerate(steps):
         used = {topic: recorded[topic, int(ns)] for topic, ns in zip(step["streams"], step["stamps_ns"])}
         obs = lm.observation_from_messages(used, CAMERAS, tactile=True)
         # the recorded messages decode to exactly what policy_node gave its policy
@@ -58,10 +58,18 @@ def test_policy_node_publishes_the_in_process_policys_goals_for_the_same_observa
             np.testing.assert_array_equal(obs["images"][camera], step[f"image_{camera}"])
         np.testing.assert_array_equal(obs["tactile"], step["tactile"])
         np.testing.assert_array_equal([*obs["ee_pos"], obs["gripper_width"]], [*step["ee_pos"], step["gripper_width"]])
-        # ... and the in-process policy, stepped through the same sequence, acts as it did
+        # ... and the in-process policy, stepped through the same sequence (reset where policy_node
+        # reset it, after holding for a stream that lagged), acts as it did
+        if step["steps_since_reset"] == 0:
+            policy.reset()
         action = policy.select_action(obs)
         np.testing.assert_allclose(action, step["action"], atol=1e-5)
-        published = recorded[t.GOAL_POSE, int(step["goal_stamp_ns"])]
+        published = recorded.get((t.GOAL_POSE, int(step["goal_stamp_ns"])))
+        if published is None:
+            unrecorded.append(i)
+            continue
         np.testing.assert_allclose(msg.pose_position(published), np.clip(action, low, high)[:3], atol=1e-5)
+    # DDS discovery under load can miss the first goals, never later ones
+    assert unrecorded == list(range(len(unrecorded))) and len(steps) - len(unrecorded) >= STEPS // 2, unrecorded
     ee_stamps = {int(step["stamps_ns"][list(step["streams"]).index(t.EE_POSE)]) for step in steps}
     assert len(steps) >= STEPS and len(ee_stamps) > STEPS // 2  # the policy acted on a live, changing graph

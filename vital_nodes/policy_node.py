@@ -63,6 +63,7 @@ class PolicyNode(Node):
         if self.observation_log:
             self.observation_log.mkdir(parents=True, exist_ok=True)
         self.logged_steps = 0
+        self.steps_since_reset = 0
         workspace = LabConfig()
         self.low = np.array([*workspace.workspace_low, 0.0])
         self.high = np.array([*workspace.workspace_high, GRIPPER_MAX])
@@ -89,9 +90,13 @@ class PolicyNode(Node):
         self.latest[topic] = (time.monotonic(), msg.deserialize(data, t.TYPES[topic]))
 
     def _on_reset(self, request, response):
-        self.policy.reset()
+        self._reset_policy()
         response.success, response.message = True, "policy reset for a new episode"
         return response
+
+    def _reset_policy(self) -> None:
+        self.policy.reset()
+        self.steps_since_reset = 0
 
     def _missing(self) -> list[str]:
         now = time.monotonic()
@@ -115,7 +120,7 @@ class PolicyNode(Node):
         if self.holding:  # start afresh: queued or ensembled goals were planned before the gap
             self.get_logger().info("every sensor stream is live; resuming the policy")
             self.holding, self._reported = False, []
-            self.policy.reset()
+            self._reset_policy()
         obs = self._observation()
         action = np.asarray(self.policy.select_action(obs), dtype=float)
         goal = action.copy()
@@ -127,6 +132,7 @@ class PolicyNode(Node):
         goal_ns = self._publish(goal)
         if self.observation_log:
             self._log_step(obs, action, goal_ns)
+        self.steps_since_reset += 1
 
     def _observation_state(self) -> np.ndarray:
         obs = lm.observation_from_messages({topic: self.latest[topic][1] for topic in (t.EE_POSE, t.GRIPPER_STATES)})
@@ -142,12 +148,14 @@ class PolicyNode(Node):
     def _log_step(self, obs: dict, action: np.ndarray, goal_ns: int) -> None:
         """step_NNNN.npz: the observation as decoded (images as image_<camera>), the header stamps of
         the messages it came from (stamps_ns, in the order of streams), the policy's action before
-        noise and clamping, and the stamp of the goal published for it."""
+        noise and clamping, the stamp of the goal published for it, and the policy's steps since it
+        was last reset (0: this step started afresh, after a hold or ``~/reset``)."""
         arrays = {key: value for key, value in obs.items() if key != "images"}
         images = {f"image_{camera}": image for camera, image in obs.get("images", {}).items()}
         stamps = [msg.stamp_ns(self.latest[topic][1].header) for topic in self.streams]
         np.savez(self.observation_log / f"step_{self.logged_steps:04d}.npz", **arrays, **images, action=action,
-                 goal_stamp_ns=goal_ns, streams=np.array(self.streams), stamps_ns=np.array(stamps))
+                 goal_stamp_ns=goal_ns, streams=np.array(self.streams), stamps_ns=np.array(stamps),
+                 steps_since_reset=self.steps_since_reset)
         self.logged_steps += 1
 
 
