@@ -5,12 +5,13 @@ GelSight map, EE pose and gripper), runs a 10 Hz timer, and publishes goals on t
 teleop_node. Goals get optional Gaussian noise (``noise_std``, m; the paper's evaluation: 0.0025),
 are clamped to the workspace and gripper range, and are never NaN. When a needed stream is missing
 or older than ``stale_after`` s the node holds the current pose, warns once, and resumes when the
-data returns, re-planning from the fresh data (the policy is reset). ``~/reset`` (std_srvs/Trigger) starts a new episode (clears ensembling / queues).
-A policy that executes queued chunks (DP: 8 of 20) plans the next one ``plan_ahead`` ticks before
-the queue runs out, on a worker thread, and skips the goals for the ticks that have passed
-(`vital.policies.chunking`), so that no tick waits for a whole re-plan; 0 re-plans in the tick that
-needs it, as `vital eval` does by default. ACT's temporal ensembling needs a chunk every tick and
-does not plan ahead. With ``observation_log`` (a folder), each policy step is saved there as step_NNNN.npz: what the
+data returns, re-planning from the fresh data (the policy is reset). ``~/reset``
+(std_srvs/Trigger) starts a new episode (clears ensembling / queues). A policy that executes
+queued chunks (DP: 8 of 20) plans the next one ``plan_ahead`` ticks before the queue runs out, on
+a worker thread, and skips the goals for the ticks that have passed (`vital.policies.chunking`),
+so that no tick waits for a whole re-plan; 0 re-plans in the tick that needs it, as `vital eval`
+does by default. ACT's temporal ensembling needs a chunk every tick and does not plan ahead.
+With ``observation_log`` (a folder), each policy step is saved there as step_NNNN.npz: what the
 policy was given and returned, and which messages that came from (for tests and debugging).
 """
 
@@ -54,7 +55,6 @@ class PolicyNode(Node):
         self.policy = load_policy(p("policy"))
         if self.policy.chunks is not None:
             self.policy.plan_ahead(p("plan_ahead"), background=True)
-        self.policy.reset()
         cfg = self.policy.config
         self.noise_std, self.stale_after = p("noise_std"), p("stale_after")
         self.rng = np.random.default_rng(p("seed"))  # the goal noise
