@@ -176,6 +176,28 @@ def test_overfits_one_demonstration_and_follows_it_in_the_lab(name, steps, thres
     assert moved @ demonstrated / (np.linalg.norm(moved) * np.linalg.norm(demonstrated)) > 0.7
 
 
+def test_resumed_training_ends_where_an_unbroken_run_does(small_bags, tmp_path):
+    """ACT (its schedule is constant, so a run stopped at step 2 and carried on to 4 follows the same
+    learning rates as one run to 4) with its sampled latent: weights and losses match to rounding,
+    and a state saved under another configuration is refused."""
+    def run(folder, steps, extra=()):
+        config = make_config("act", "cpu", "visuotactile", overrides=TINY["act"] + [
+            f"steps={steps}", "val_every=2", "batch_size=2", "val_samples=4", *extra])
+        return train("act", small_bags, config, tmp_path / folder / "policy.pt", cache_dir=tmp_path / "cache",
+                     progress=False, log=lambda *a: None)
+
+    straight = run("a", 4)
+    run("b", 2)
+    resumed = run("b", 4)
+    assert resumed["val_loss"] == pytest.approx(straight["val_loss"], rel=1e-5)
+    assert resumed["train_loss"] == pytest.approx(straight["train_loss"], rel=1e-5)
+    a, b = (torch.load(tmp_path / f / "policy.pt.resume.pt", weights_only=True)["weights"] for f in "ab")
+    for name, value in a.items():
+        assert torch.allclose(value, b[name], atol=1e-6), name
+    with pytest.raises(ValueError, match="another configuration"):
+        run("b", 6, ["lr=3e-4"])
+
+
 @pytest.mark.parametrize("name", list(POLICIES))
 def test_training_step_profile_accounts_for_every_stage(name, small_bags, tmp_path):
     """`vital bench train`'s stages add up to the step and the encoders' share is found: their

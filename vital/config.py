@@ -11,6 +11,7 @@ import dataclasses
 import json
 import types
 import typing
+from pathlib import Path
 
 
 def with_overrides(config, overrides: list[str] | None):
@@ -72,3 +73,17 @@ def resumable(config_json: str) -> dict:
     """The parts of a config that a resumed run must share: all but how long, how often it
     validates and how many threads it uses."""
     return {k: v for k, v in json.loads(config_json).items() if k not in RUN_FIELDS}
+
+
+def load_resume_state(path: Path, config) -> dict | None:
+    """The state an interrupted run saved at ``path`` (None if there is none); refuses a state saved
+    under another configuration, since resuming it would silently mix two runs."""
+    if not path.is_file():
+        return None
+    import torch
+
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    if resumable(state["config"]) != resumable(to_json(config)):
+        raise ValueError(f"{path} was made with another configuration (only {', '.join(RUN_FIELDS)} may change); "
+                         "delete it or use the same one")
+    return state

@@ -30,7 +30,7 @@ import torch.nn.functional as F
 from torch import nn
 from tqdm import tqdm
 
-from .config import from_json, resumable, to_json, with_overrides
+from .config import from_json, load_resume_state, to_json, with_overrides
 from .dataset import Episode, Preprocessing, load_episodes, normalisation_stats, sample_timesteps, split_episodes
 from .encoders import FEATURE_DIM, ResNet18, load_torchvision_weights
 from .features import CAMERA_NAMES, POSITION_DIM
@@ -318,11 +318,8 @@ def pretrain(bags: Path, config: PretrainConfig, out: Path, cache_dir: Path | No
     val_picks = validation_picks(config, val) if val else []
     resume_path = out.with_name(out.name + ".resume.pt")
     start, history, metrics = 0, [], {}
-    if resume_path.is_file():
-        state = torch.load(resume_path, map_location="cpu", weights_only=True)
-        if resumable(state["config"]) != resumable(to_json(config)):
-            raise ValueError(f"{resume_path} was made with another configuration (only steps may change); "
-                             "delete it or use the same one")
+    state = load_resume_state(resume_path, config)
+    if state is not None:
         model.load_state_dict(state["model"])
         optimiser.load_state_dict(state["optimiser"])
         start, history, metrics = int(state["step"]), json.loads(state["history"]), json.loads(state["metrics"])

@@ -23,7 +23,7 @@ import torch
 from diffusers.optimization import get_constant_schedule_with_warmup, get_cosine_schedule_with_warmup
 from tqdm import tqdm
 
-from .config import from_json, resumable, to_json, with_overrides
+from .config import from_json, load_resume_state, to_json, with_overrides
 from .dataset import Episode, Preprocessing, load_episodes, normalisation_stats, split_episodes
 from .policies import PROFILES, Policy, policy_class
 from .pretrain import Distributed
@@ -171,16 +171,15 @@ def train(policy_name: str, bags: Path, config, out: Path, cache_dir: Path | Non
     resume_path = out.with_name(out.name + ".resume.pt")
     log_path = out.with_suffix(".log.csv")
     start, best, metrics = 0, float("inf"), {}
-    if resume_path.is_file():
-        state = torch.load(resume_path, map_location="cpu", weights_only=True)
-        if resumable(state["config"]) != resumable(to_json(config)):
-            raise ValueError(f"{resume_path} was made with another configuration (only steps, val_every and "
-                             "threads may change)")
+    state = load_resume_state(resume_path, config)
+    if state is not None:
         policy.load_state_dict(state["weights"])
         optimiser.load_state_dict(state["optimiser"])
         schedule.load_state_dict(state["schedule"])
         if ema is not None:
             ema.load_state_dict(state["ema"])
+        if "torch_rng" in state:  # states saved before it was kept resume with a fresh stream
+            torch.set_rng_state(state["torch_rng"])
         start, best, metrics = int(state["step"]), float(state["best"]), json.loads(state["metrics"])
         log(f"resuming from step {start}")
     elif dist.rank == 0:
@@ -193,7 +192,8 @@ def train(policy_name: str, bags: Path, config, out: Path, cache_dir: Path | Non
     def save_resume(step: int) -> None:
         if dist.rank == 0:
             state = {"config": to_json(config), "weights": policy.state_dict(), "optimiser": optimiser.state_dict(),
-                     "schedule": schedule.state_dict(), "step": step, "best": best, "metrics": json.dumps(metrics)}
+                     "schedule": schedule.state_dict(), "step": step, "best": best, "metrics": json.dumps(metrics),
+                     "torch_rng": torch.get_rng_state()}  # ACT's latent and DP's noise draws go on as unbroken
             if ema is not None:
                 state["ema"] = ema.state_dict()
             tmp = resume_path.with_name(resume_path.name + ".tmp")
