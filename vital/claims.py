@@ -40,12 +40,16 @@ class Claim:
 
 
 def _block_claims(task: str) -> list[Claim]:
-    """What the paper says of both block tasks (its figure gives the rates; its text only this)."""
+    """What the paper says of both block tasks (its figure gives the rates; its text only this). It
+    ran vision-only and visuo-tactile agents there: tactile-only ones cannot find blocks placed at
+    random (its text says "vision-only", which its figure and the next paragraph contradict)."""
     claims = []
     for policy, label in (("act", "ACT"), ("diffusion", "DP")):
         for modality, words in (("visuotactile", "visuo-tactile"), ("vision", "vision-only")):
+            paper = ("raised (figure); the conclusion: 30% -> 95%, policy not named"
+                     if task == "cube_stack" and modality == "visuotactile" else "raised (figure)")
             claims.append(Claim(f"pretraining raises {words} success ({label})", "higher success",
-                                (f"{policy}_{modality}_random", f"{policy}_{modality}_vital"), "raised (figure)"))
+                                (f"{policy}_{modality}_random", f"{policy}_{modality}_vital"), paper))
     if task == "cube_stack":
         claims += [Claim(f"touch lowers success without pretraining ({label})", "higher success",
                          (f"{policy}_visuotactile_random", f"{policy}_vision_random"), "\"significantly decreased\"")
