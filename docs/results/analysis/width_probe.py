@@ -9,10 +9,12 @@ records the width of the first goal of the predicted chunk, with the frame's own
 for policies with touch, with only the tactile map swapped: before the grasp for the map of a frame
 in contact (t* + 3), while grasping for the map of the episode's first frame (no contact). If the
 width follows the swapped map whatever the cameras show, the policy has learnt touch -> width.
-Last, it replays ACT's temporal ensemble over the demo's frames (open loop) to give the width it
-would execute at t*, t* + 1 and t* + 2.
+It also replays ACT's temporal ensemble over the demo's frames (open loop) to give the width it
+would execute at t*, t* + 1 and t* + 2. Last, the same for the release: the demo's first open goal
+after the grasp (where the gel still touches the object), and, for policies with touch, the width
+predicted there with a contact-free map.
 
-    .venv/bin/python docs/results/analysis/width_probe.py [RUNS] [BAGS]
+    .venv/bin/python docs/results/analysis/width_probe.py [RUNS] [BAGS] > OUT.json
     # defaults: runs/reproduce/usb_plug_cpu bags/usb_plug
 """
 
@@ -28,6 +30,7 @@ from vital.policies.act.modeling_act import TemporalEnsembler
 from vital.train import load_policy, windows
 
 CLOSED_BELOW = 0.01  # m, as in grasp_contact.py
+CONTACT_DEPTH = 1.0  # px, as in grasp_contact.py
 BEFORE, DURING = range(-3, 1), range(2, 6)  # frames relative to t*
 CELLS = ["act_vision_random", "act_vision_vital", "act_visuotactile_random", "act_visuotactile_vital",
          "act_tactile_random", "act_tactile_vital"]
@@ -45,8 +48,8 @@ def widths(policy, episodes, picks, tactile_from=None, ahead: int = 0) -> np.nda
 
 @torch.no_grad()
 def ensembled_widths(policy, episodes, onsets, start: int = -10, end: int = 3) -> dict:
-    """The width ACT would execute at t* + d (its temporal ensemble over the chunks predicted at
-    every frame from t* + start on), open loop on the demo's own observations: mean in mm."""
+    """The width ACT would execute at onset + d (its temporal ensemble over the chunks predicted at
+    every frame from onset + start on), open loop on the demo's own observations: mean in mm."""
     config = policy.config
     executed = {d: [] for d in range(0, end)}
     for i, t in enumerate(onsets):
@@ -57,7 +60,28 @@ def ensembled_widths(policy, episodes, onsets, start: int = -10, end: int = 3) -
             width = ensembler(chunk)[3]
             if f - t in executed:
                 executed[f - t].append(width)
-    return {f"t* + {d}": round(1000 * float(np.mean(w)), 1) for d, w in executed.items()}
+    return {f"+{d}": round(1000 * float(np.mean(w)), 1) for d, w in executed.items() if w}
+
+
+def event_probe(policy, episodes, onsets, closes: bool) -> dict:
+    """At an onset (the demo's first goal of the new width), whether the policy predicts the new
+    width there, plans it for onset + 1 in the chunks from a few frames before, and executes it."""
+    def new_width(w):
+        return float(np.mean((w < CLOSED_BELOW) == closes))
+
+    at = [(i, t) for i, t in enumerate(onsets)]
+    return {"predicted_at_onset": new_width(widths(policy, episodes, at)),
+            "planned_for_onset_plus_1_from": {
+                f"onset - {d}": new_width(widths(policy, episodes, [(i, t - d) for i, t in at], ahead=d + 1))
+                for d in (1, 2, 3, 5)},
+            "executed_width_mm_open_loop": ensembled_widths(policy, episodes, onsets),
+            "demo_goal_width_mm": {f"+{d}": round(1000 * float(np.mean([episodes[i].goal[t + d, 3] for i, t in at
+                                                                          if t + d < len(episodes[i])])), 1)
+                                   for d in range(3)}}
+
+
+def touching(episode, t: int) -> bool:
+    return bool(episode.tactile[t, ..., 0].astype(np.float32).max() > CONTACT_DEPTH)
 
 
 def probe(path: Path, bags: Path) -> dict:
@@ -77,21 +101,25 @@ def probe(path: Path, bags: Path) -> dict:
                                 "during": closed(np.array([episodes[i].goal[t, 3] for i, t in during]))},
            "predicted_closed": {"before": closed(widths(policy, episodes, before)),
                                 "during": closed(widths(policy, episodes, during))},
-           "predicted_closed_at_t_star": closed(widths(policy, episodes, [(i, t) for i, t in enumerate(onsets)])),
-           # the grasp planned ahead: the width for t* + 1 (closed in every demo) in the chunk from t* - d
-           "planned_closed_for_t_star_plus_1_from": {
-               f"t* - {d}": closed(widths(policy, episodes, [(i, t - d) for i, t in enumerate(onsets)], ahead=d + 1))
-               for d in (1, 2, 3, 5)},
-           "executed_width_mm_open_loop": ensembled_widths(policy, episodes, onsets),
-           "demo_goal_width_mm": {f"t* + {d}": round(1000 * float(np.mean([e.goal[t + d, 3] for e, t in
-                                                                          zip(episodes, onsets)])), 1)
-                                  for d in range(3)}}
+           "grasp": event_probe(policy, episodes, onsets, closes=True)}
     if config.uses_tactile:
         contact = [(i, onsets[i] + 3) for i, _ in before]
         no_contact = [(i, 0) for i, _ in during]
         out["predicted_closed_tactile_swapped"] = {
             "before, with a map in contact": closed(widths(policy, episodes, before, contact)),
             "during, with a map without contact": closed(widths(policy, episodes, during, no_contact))}
+    # the release: the first open goal after the grasp, where the demo has one
+    released = [(i, t + int(np.argmax(episodes[i].goal[t:, 3] >= CLOSED_BELOW))) for i, t in enumerate(onsets)
+                if (episodes[i].goal[t:, 3] >= CLOSED_BELOW).any()]
+    if released:
+        kept = [episodes[i] for i, _ in released]
+        out["release"] = {"demos": len(released),
+                          "gel_in_contact_at_onset": float(np.mean([touching(episodes[i], r) for i, r in released])),
+                          **event_probe(policy, kept, [r for _, r in released], closes=False)}
+        if config.uses_tactile:
+            at = [(k, r) for k, (_, r) in enumerate(released)]
+            out["release"]["predicted_at_onset_with_a_map_without_contact"] = float(np.mean(
+                widths(policy, kept, at, [(k, 0) for k, _ in at]) >= CLOSED_BELOW))
     return out
 
 
