@@ -148,3 +148,23 @@ def test_collect_writes_the_same_layout(tmp_path):
     for topic in t.RECORDED_TOPICS:
         assert counts[topic] == steps, topic
     assert json.loads(json.dumps(meta))  # plain data
+
+
+def test_a_stacking_demo_goes_on_past_the_success_with_the_hand_open(tmp_path):
+    """Stacking succeeds only once the hand lets go: the demo must show the opening for more than
+    its last frame, or a policy never learns to let go."""
+    from sim_bridge.tasks.stacking import CubeStack
+    from vital.collect import collect
+    from vital.dataset import Preprocessing, load_episodes
+    from vital.train import make_config
+
+    (result,) = collect("cube_stack", 1, tmp_path, first_seed=0, height=24, width=32, progress=False)
+    facts = bags.read_metadata(result["path"])["custom_data"]
+    tail = CubeStack.record_after_success
+    assert facts["success"] == "True" and tail > 0
+    assert int(facts["steps"]) == int(facts["outcome_step"]) + tail
+    config = make_config("act", "cpu", "vision", overrides=["cameras=wrist", "image_size=24x32"])
+    (episode,) = load_episodes(tmp_path / "cube_stack", Preprocessing.of(config), tmp_path / "cache")
+    assert len(episode) == int(facts["steps"])
+    assert (episode.goal[-tail:, 3] > 0.01).all()  # the goal is open
+    assert episode.state[-1, 3] > episode.state[int(facts["outcome_step"]) - 1, 3] + 0.01  # and so is the hand

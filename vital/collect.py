@@ -23,17 +23,20 @@ STEP_NS = 100_000_000  # 10 Hz
 
 
 def record_episode(lab: Lab, path: Path, task: str, seed: int, pad: str = "train") -> dict:
-    """Run one scripted episode of (task, seed) and write it to the bag folder ``path``."""
+    """Run one scripted episode of (task, seed) and write it to the bag folder ``path``; after a
+    success the recording goes on for the task's ``record_after_success`` steps."""
     obs = lab.reset(task, seed, pad=pad)
+    after_success = lab.task.record_after_success
     operator = make_operator(task, seed)
     cfg = lab.config
     k = {name: intrinsics(lab.model, name, cfg.height, cfg.width) for name in cfg.cameras}
     writer = bags.EpisodeWriter(path, {"task": task, "seed": seed, "operator": "scripted", "pad": pad,
                                        "source": "vital collect"})
     start_ns = time.time_ns()
-    info = {"done": False, "success": False, "step": 0}
+    info = outcome = {"done": False, "success": False, "step": 0, "reason": ""}
+    steps_left = None  # after the first success, counted down to 0
     try:
-        while not info["done"]:
+        while steps_left != 0 and (steps_left is not None or not info["done"]):
             ns = start_ns + info["step"] * STEP_NS
             goal = operator.act(lab.privileged_state())
             pairs = lm.state_messages(ns, obs) + lm.goal_messages(ns, goal)
@@ -44,11 +47,15 @@ def record_episode(lab: Lab, path: Path, task: str, seed: int, pad: str = "train
             for topic, data in pairs:
                 writer.write(topic, ns, data)
             obs, info = lab.step(goal)
+            if steps_left is not None:
+                steps_left -= 1
+            elif info["done"]:
+                outcome, steps_left = info, after_success if info["success"] else 0
     except BaseException:
         writer.discard()  # an interrupted collect leaves no half episode behind
         raise
-    writer.close(success=info["success"], steps=info["step"], reason=info["reason"])
-    return {"path": str(path), "seed": seed, "steps": info["step"], "success": info["success"]}
+    writer.close(success=outcome["success"], steps=info["step"], outcome_step=outcome["step"], reason=outcome["reason"])
+    return {"path": str(path), "seed": seed, "steps": info["step"], "success": outcome["success"]}
 
 
 def collect(task: str, episodes: int, out: Path, first_seed: int = 0, pad: str = "train",

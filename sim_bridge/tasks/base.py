@@ -29,6 +29,10 @@ class Task:
     name = ""
     #: TCP start position (m) around which reset randomises the arm
     start_tcp = np.array([0.46, 0.0, 0.30])
+    #: steps a recorded demonstration goes on after success. Where success needs the hand to let go,
+    #: a demo that ended at success would show the opening in its last frame only, and a policy
+    #: trained on it never learns to let go; a teleoperator's recording goes on past the release.
+    record_after_success = 0
 
     def props_xml(self) -> str:
         raise NotImplementedError

@@ -31,6 +31,7 @@ class StackTask(Task):
     max_yaw = np.deg2rad(5)
     #: the lower block tilted past this has toppled
     topple_tilt = np.deg2rad(30)
+    record_after_success = 10  # 1 s: the hand opens and lifts clear (the operator's retreat)
 
     def props_xml(self) -> str:
         return f"""
