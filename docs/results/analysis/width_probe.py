@@ -75,9 +75,8 @@ def event_probe(policy, episodes, onsets, closes: bool) -> dict:
                 f"onset - {d}": new_width(widths(policy, episodes, [(i, t - d) for i, t in at], ahead=d + 1))
                 for d in (1, 2, 3, 5)},
             "executed_width_mm_open_loop": ensembled_widths(policy, episodes, onsets),
-            "demo_goal_width_mm": {f"+{d}": round(1000 * float(np.mean([episodes[i].goal[t + d, 3] for i, t in at
-                                                                          if t + d < len(episodes[i])])), 1)
-                                   for d in range(3)}}
+            "demo_goal_width_mm": {f"+{d}": round(1000 * float(np.mean(w)), 1) for d in range(3)
+                                   if (w := [episodes[i].goal[t + d, 3] for i, t in at if t + d < len(episodes[i])])}}
 
 
 def touching(episode, t: int) -> bool:
