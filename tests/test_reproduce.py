@@ -113,3 +113,6 @@ def test_claims_are_judged_by_the_stated_rule_on_hand_made_cells():
     table = claims_table("usb_plug", results)
     assert table.count("\n") == len(CLAIMS["usb_plug"]) + 1 and "| 2/20 -> 15/20 |" in table
     assert claims_table("cube_stack", {}).count("| not run |") == len(CLAIMS["cube_stack"]) == 6
+    # the paper's strain changes are usb_plug's; a block task's table shows none
+    assert "| -65% (-20%) |" in report_table("usb_plug", results)
+    assert "| -65% (n/a) |" in report_table("cube_stack", results)

@@ -23,9 +23,9 @@ PAPER = {
                  ("diffusion", "vision"): (0.45, 0.75), ("diffusion", "visuotactile"): (0.75, 0.80),
                  ("diffusion", "tactile"): (0.0, 0.0), ("act", "tactile"): None},
 }
-# change of the median strain from pretraining (usb_plug)
-PAPER_STRAIN_CHANGE = {("act", "visuotactile"): -0.08, ("diffusion", "visuotactile"): -0.13,
-                       ("act", "vision"): -0.20, ("diffusion", "vision"): -0.17}
+# change of the median strain from pretraining (the paper gives it for usb_plug only)
+PAPER_STRAIN_CHANGE = {"usb_plug": {("act", "visuotactile"): -0.08, ("diffusion", "visuotactile"): -0.13,
+                                    ("act", "vision"): -0.20, ("diffusion", "vision"): -0.17}}
 
 
 @dataclass(frozen=True)
