@@ -14,8 +14,8 @@ would execute at t*, t* + 1 and t* + 2. Last, the same for the release: the demo
 after the grasp (where the gel still touches the object), and, for policies with touch, the width
 predicted there with a contact-free map.
 
-    .venv/bin/python docs/results/analysis/width_probe.py [RUNS] [BAGS] > OUT.json
-    # defaults: runs/reproduce/usb_plug_cpu bags/usb_plug
+    .venv/bin/python docs/results/analysis/width_probe.py [RUNS] [BAGS] [CELL,CELL...] > OUT.json
+    # defaults: runs/reproduce/usb_plug_cpu bags/usb_plug, the six ACT cells
 """
 
 import json
@@ -122,11 +122,12 @@ def probe(path: Path, bags: Path) -> dict:
     return out
 
 
-def main(runs: Path, bags: Path) -> dict:
+def main(runs: Path, bags: Path, cells: list[str] = CELLS) -> dict:
     torch.set_num_threads(1)
-    return {cell: probe(runs / f"{cell}.pt", bags) for cell in CELLS if (runs / f"{cell}.pt").is_file()}
+    return {cell: probe(runs / f"{cell}.pt", bags) for cell in cells if (runs / f"{cell}.pt").is_file()}
 
 
 if __name__ == "__main__":
-    args = sys.argv[1:] + [None, None]
-    print(json.dumps(main(Path(args[0] or "runs/reproduce/usb_plug_cpu"), Path(args[1] or "bags/usb_plug")), indent=2))
+    args = sys.argv[1:] + [None, None, None]
+    print(json.dumps(main(Path(args[0] or "runs/reproduce/usb_plug_cpu"), Path(args[1] or "bags/usb_plug"),
+                          args[2].split(",") if args[2] else CELLS), indent=2))
