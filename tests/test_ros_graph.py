@@ -162,8 +162,10 @@ def test_goals_replay_resets_the_sim_and_re_executes_the_episode(tmp_path):
     assert replay.wait(90) == 0, replay.stdout.read()
     assert "reset to cube_stack seed 0" in replay.stdout.read()
     sim_log = stop(sim)[0]
-    # lockstep: one step per recorded goal, so the re-execution ends where the recording did
-    assert f"episode 0 done after {result['steps']} steps: stacked" in sim_log, sim_log
+    # lockstep: one step per recorded goal, so the re-execution succeeds where the recording did
+    # (the recording goes on past its success; the sim stops there)
+    assert result["steps"] > result["outcome_step"]
+    assert f"episode 0 done after {result['outcome_step']} steps: stacked" in sim_log, sim_log
 
 
 def test_keyboard_teleop_drives_the_recorder_and_kill_9_keeps_finished_episodes(tmp_path, capsys):

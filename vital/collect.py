@@ -55,7 +55,8 @@ def record_episode(lab: Lab, path: Path, task: str, seed: int, pad: str = "train
         writer.discard()  # an interrupted collect leaves no half episode behind
         raise
     writer.close(success=outcome["success"], steps=info["step"], outcome_step=outcome["step"], reason=outcome["reason"])
-    return {"path": str(path), "seed": seed, "steps": info["step"], "success": outcome["success"]}
+    return {"path": str(path), "seed": seed, "steps": info["step"], "outcome_step": outcome["step"],
+            "success": outcome["success"]}
 
 
 def collect(task: str, episodes: int, out: Path, first_seed: int = 0, pad: str = "train",
