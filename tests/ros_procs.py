@@ -72,12 +72,25 @@ def wait_for(predicate, timeout, what):
     raise AssertionError(f"timed out waiting for {what}")
 
 
+def _communicate(proc: subprocess.Popen, timeout: float) -> str:
+    """The process's output once it exits; if it does not within ``timeout``, its threads' stacks
+    (faulthandler on SIGUSR1, registered by vital_nodes.ros.run) in the assertion that fails the test."""
+    try:
+        return proc.communicate(timeout=timeout)[0]
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGUSR1)
+        time.sleep(2.0)
+        proc.kill()
+        log = proc.communicate()[0]
+        raise AssertionError(f"{' '.join(proc.args)} did not exit within {timeout} s of SIGINT:\n{log}") from None
+
+
 def stop(*procs, timeout=15) -> list[str]:
     """SIGINT each process (a node's clean shutdown); their logs, after asserting each exited with 0."""
     for p in procs:
         if p.poll() is None:
             p.send_signal(signal.SIGINT)
-    logs = [p.communicate(timeout=timeout)[0] for p in procs]
+    logs = [_communicate(p, timeout) for p in procs]
     for p, log in zip(procs, logs):
         assert p.returncode == 0, log
     return logs

@@ -12,6 +12,7 @@ import pytest
 import yaml
 from mcap_ros2.reader import read_ros2_messages
 
+from sim_bridge.tasks.stacking import CubeStack
 from vital import bags
 from vital import lab_messages as lm
 from vital import messages as msg
@@ -134,7 +135,8 @@ def press_until(teleop, key: str, predicate, timeout: float, what: str) -> None:
 
 
 def test_scripted_episode_through_dds_reaches_success_in_lockstep(tmp_path):
-    """sim in lockstep with /clock + scripted teleop + recorder on sim time: a whole cube_stack episode."""
+    """sim in lockstep with /clock + scripted teleop + recorder on sim time: a whole cube_stack episode,
+    going on past the success until the hand has let go, as `vital collect`'s demos do."""
     recorder = node("recorder_node", f"out:={tmp_path}", "task:=cube_stack", "episodes:=1", "use_sim_time:=true",
                     topics_param(STATE_AND_GOALS))
     teleop = node("teleop_node")
@@ -149,6 +151,9 @@ def test_scripted_episode_through_dds_reaches_success_in_lockstep(tmp_path):
     states = [m for _, _, m in bags.read_messages(episode, [t.JOINT_STATES])]
     stamps = np.array([msg.stamp_ns(m.header) for m in states])
     assert len(states) > 50 and np.all(np.diff(stamps) == 100_000_000)  # one state per 100 ms sim step
+    widths = np.array([m.data for _, _, m in bags.read_messages(episode, [t.GOAL_WIDTH])])
+    last_closed = np.flatnonzero(widths < 0.01)[-1]  # grasped, then let go for the task's tail and more
+    assert len(widths) - 1 - last_closed > CubeStack.record_after_success, widths[last_closed:]
 
 
 def test_goals_replay_resets_the_sim_and_re_executes_the_episode(tmp_path):
@@ -162,10 +167,11 @@ def test_goals_replay_resets_the_sim_and_re_executes_the_episode(tmp_path):
     assert replay.wait(90) == 0, replay.stdout.read()
     assert "reset to cube_stack seed 0" in replay.stdout.read()
     sim_log = stop(sim)[0]
-    # lockstep: one step per recorded goal, so the re-execution succeeds where the recording did
-    # (the recording goes on past its success; the sim stops there)
+    # lockstep: one step per recorded goal, so the re-execution succeeds where the recording did and
+    # goes on as long as the recording went on past its success
     assert result["steps"] > result["outcome_step"]
-    assert f"episode 0 done after {result['outcome_step']} steps: stacked" in sim_log, sim_log
+    assert f"episode 0: stacked at step {result['outcome_step']}" in sim_log, sim_log
+    assert f"episode 0 done after {result['steps']} steps" in sim_log, sim_log
 
 
 def test_keyboard_teleop_drives_the_recorder_and_kill_9_keeps_finished_episodes(tmp_path, capsys):

@@ -33,24 +33,26 @@ def record_episode(lab: Lab, path: Path, task: str, seed: int, pad: str = "train
     writer = bags.EpisodeWriter(path, {"task": task, "seed": seed, "operator": "scripted", "pad": pad,
                                        "source": "vital collect"})
     start_ns = time.time_ns()
-    info = outcome = {"done": False, "success": False, "step": 0, "reason": ""}
-    steps_left = None  # after the first success, counted down to 0
+
+    def record_and_step(obs: dict, step: int) -> tuple[dict, dict]:
+        ns = start_ns + step * STEP_NS
+        goal = operator.act(lab.privileged_state())
+        pairs = lm.state_messages(ns, obs) + lm.goal_messages(ns, goal)
+        for name, rgb in obs["images"].items():
+            pairs += lm.camera_messages(ns, name, rgb, k[name], raw=False)
+        if obs["tactile"] is not None:
+            pairs += lm.tactile_messages(ns, obs["tactile"])
+        for topic, data in pairs:
+            writer.write(topic, ns, data)
+        return lab.step(goal)
+
+    info = {"done": False, "step": 0}
     try:
-        while steps_left != 0 and (steps_left is not None or not info["done"]):
-            ns = start_ns + info["step"] * STEP_NS
-            goal = operator.act(lab.privileged_state())
-            pairs = lm.state_messages(ns, obs) + lm.goal_messages(ns, goal)
-            for name, rgb in obs["images"].items():
-                pairs += lm.camera_messages(ns, name, rgb, k[name], raw=False)
-            if obs["tactile"] is not None:
-                pairs += lm.tactile_messages(ns, obs["tactile"])
-            for topic, data in pairs:
-                writer.write(topic, ns, data)
-            obs, info = lab.step(goal)
-            if steps_left is not None:
-                steps_left -= 1
-            elif info["done"]:
-                outcome, steps_left = info, after_success if info["success"] else 0
+        while not info["done"]:
+            obs, info = record_and_step(obs, info["step"])
+        outcome = info
+        for _ in range(after_success if outcome["success"] else 0):
+            obs, info = record_and_step(obs, info["step"])
     except BaseException:
         writer.discard()  # an interrupted collect leaves no half episode behind
         raise

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import faulthandler
 import importlib
 import signal
 import threading
@@ -53,6 +54,7 @@ def run(node_class, args=None) -> int:
     parameters) is logged on one line and exits with 2.
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1` prints where a node is stuck
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())

@@ -2,7 +2,9 @@
 
 Publishes joint states, EE pose and finger states each 10 Hz step, plus the physics state for the
 camera and GelSight mirrors and the ground truth for the scripted operator. Holds its goal until a
-new one arrives. A goal is an equilibrium pose plus a gripper width.
+new one arrives. A goal is an equilibrium pose plus a gripper width. After a success the episode goes
+on for the task's ``record_after_success`` steps (the hand letting go of a stack) before the ground
+truth says done, so a recording ends as `vital collect`'s do; success and reason hold from the outcome.
 
 real_time:=true (default) steps every 100 ms of wall time with the latest goal. real_time:=false
 steps in lockstep with its commander, as fast as the commander answers, and publishes /clock
@@ -135,6 +137,7 @@ class SimNode(Node):
         self.poses.clear()
         self.widths.clear()
         self.info = {"step": 0, "success": False, "unrecoverable": False, "done": False, "reason": ""}
+        self.outcome: dict | None = None  # the step's info that ended the task, success or not
         self._publish()
 
     def _step(self) -> None:
@@ -153,15 +156,23 @@ class SimNode(Node):
         except ValueError as error:
             self.get_logger().warning(f"goal rejected, holding the last one: {error}", throttle_duration_sec=1.0)
             goal = self.goal
-        self.obs, self.info = self.lab.step(goal)
-        self.goal = self.info["goal"]
-        if self.info["goal_clamped"]:
+        self.obs, info = self.lab.step(goal)
+        self.goal = info["goal"]
+        if info["goal_clamped"]:
             self.get_logger().warning(f"goal {np.round(goal, 3).tolist()} outside the workspace, clamped to "
                                       f"{np.round(self.goal, 3).tolist()}", throttle_duration_sec=1.0)
+        if self.outcome is None and info["done"]:
+            self.outcome = info
+            self.get_logger().info(f"episode {self.config.seed}: {info['reason']} at step {info['step']}")
+        if self.outcome is not None:
+            tail = self.lab.task.record_after_success if self.outcome["success"] else 0
+            done = info["step"] >= self.outcome["step"] + tail
+            self.info = {**info, **{k: self.outcome[k] for k in ("success", "unrecoverable", "reason")}, "done": done}
+        else:
+            self.info = info
         self._publish()
         if self.info["done"]:
-            self.get_logger().info(f"episode {self.config.seed} done after {self.info['step']} steps: "
-                                   f"{self.info['reason']}")
+            self.get_logger().info(f"episode {self.config.seed} done after {self.info['step']} steps")
 
     def _publish(self) -> None:
         if self.config.real_time:

@@ -25,12 +25,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from grasp_contact import CLOSED_BELOW, CONTACT_DEPTH  # this script's folder is on sys.path
 from vital.dataset import Preprocessing, load_episodes, split_episodes
 from vital.policies.act.modeling_act import TemporalEnsembler
 from vital.train import load_policy, windows
-
-CLOSED_BELOW = 0.01  # m, as in grasp_contact.py
-CONTACT_DEPTH = 1.0  # px, as in grasp_contact.py
 BEFORE, DURING = range(-3, 1), range(2, 6)  # frames relative to t*
 CELLS = ["act_vision_random", "act_vision_vital", "act_visuotactile_random", "act_visuotactile_vital",
          "act_tactile_random", "act_tactile_vital"]
