@@ -69,7 +69,9 @@ def test_policy_node_publishes_the_in_process_policys_goals_for_the_same_observa
             unrecorded.append(i)
             continue
         np.testing.assert_allclose(msg.pose_position(published), np.clip(action, low, high)[:3], atol=1e-5)
-    # DDS discovery under load can miss the first goals, never later ones
-    assert unrecorded == list(range(len(unrecorded))) and len(steps) - len(unrecorded) >= STEPS // 2, unrecorded
+    # DDS discovery under load can miss the first goals, and the last one may not be delivered before
+    # policy_node exits (stopped right after publishing it); never others
+    missed = [i for i in unrecorded if i != len(steps) - 1]
+    assert missed == list(range(len(missed))) and len(steps) - len(unrecorded) >= STEPS // 2, unrecorded
     ee_stamps = {int(step["stamps_ns"][list(step["streams"]).index(t.EE_POSE)]) for step in steps}
     assert len(steps) >= STEPS and len(ee_stamps) > STEPS // 2  # the policy acted on a live, changing graph

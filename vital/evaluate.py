@@ -98,10 +98,11 @@ class TrialVideo:
 
 
 def run_trial(policy_path: str, task: str, seed: int, noise: float = 0.0025, pad: str = "test",
-              max_steps: int = 300, video: str | None = None, plan_ahead: int = 0) -> Trial:
+              max_steps: int = 300, video: str | None = None, plan_ahead: int = 0, on_step=None) -> Trial:
     """One seeded rollout of the policy in a fresh lab; with ``video`` (a path) also its MP4. With
     ``plan_ahead`` (ticks) queued chunks are planned ahead as policy_node does (`ChunkQueue`); the
-    lab waits for each step, so planning in the foreground gives the node's goals."""
+    lab waits for each step, so planning in the foreground gives the node's goals. ``on_step(lab,
+    goal, info)``, if given, is called after each step (analyses that look inside a rollout)."""
     import torch
 
     from sim_bridge import Lab, LabConfig
@@ -131,6 +132,8 @@ def run_trial(policy_path: str, task: str, seed: int, noise: float = 0.0025, pad
                 reached = {k: reached.get(k, False) or v for k, v in lab.milestones().items()}
                 if film:
                     film.add(obs, info)
+                if on_step:
+                    on_step(lab, goal, info)
     return Trial(seed, bool(info["success"]), bool(info["unrecoverable"]), info["reason"], int(info["step"]),
                  float(np.mean(strains)), video, reached)
 

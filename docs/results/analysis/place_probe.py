@@ -1,0 +1,81 @@
+"""Why does a stacking policy that holds the block over the lower one never stack? A look inside its
+closed-loop trials.
+
+Reruns the evaluation trials of a grid cell that held the top block over the lower one (seeds,
+noise and pad from the cell's .eval.json; `vital.evaluate.run_trial`, so the same rollouts) and
+follows, at each step, where the top block is in the lower block's frame and whether the fingers
+hold it. For each trial it reports whether the goal ever opened while the block was over the lower
+one, each release (both pads held the block, then not): the block's offset over the lower block's
+centre and the gap between their faces at that moment, and where the block was 10 steps later;
+and which of the task's success conditions held at the end.
+
+    .venv/bin/python docs/results/analysis/place_probe.py RUNS CELL[,CELL...] [TRIALS] > OUT.json
+    # e.g. runs/reproduce/cube_stack_cpu act_vision_random,act_vision_vital 8
+"""
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from grasp_contact import CLOSED_BELOW  # this script's folder is on sys.path
+from sim_bridge.tasks.base import tilt
+from vital.evaluate import run_trial
+
+SETTLE = 10  # steps after a release at which the block's place is read
+
+
+def local_offset(task, data) -> np.ndarray:
+    """The top block's centre in the lower block's frame, z as the gap between their faces (m)."""
+    local = data.xmat[task.bottom].reshape(3, 3).T @ (data.xpos[task.top] - data.xpos[task.bottom])
+    return np.array([local[0], local[1], local[2] - task.bottom_half[2] - task.top_half[2]])
+
+
+def follow(policy: Path, protocol: dict, seed: int) -> dict:
+    steps = []
+
+    def on_step(lab, goal, info):
+        task, data = lab.task, lab.data
+        steps.append({"held": task.grasped(data, task.top), "offset": local_offset(task, data),
+                      "goal_width": float(goal[3]), "over": lab.milestones()["over_base"],
+                      "upright": bool(tilt(data.xmat[task.top]) < np.deg2rad(10))})
+
+    trial = run_trial(str(policy), protocol["task"], seed, protocol["noise"], protocol["pad"],
+                      protocol["max_steps"], on_step=on_step)
+    releases = []
+    for i in range(1, len(steps)):
+        if steps[i - 1]["held"] and not steps[i]["held"]:
+            later = steps[min(i + SETTLE, len(steps) - 1)]
+            releases.append({"step": i, "offset_mm": np.round(steps[i - 1]["offset"] * 1000, 1).tolist(),
+                             "was_over": steps[i - 1]["over"],
+                             "offset_mm_10_steps_later": np.round(later["offset"] * 1000, 1).tolist()})
+    over = [s for s in steps if s["over"]]
+    end = steps[-1]
+    return {"seed": seed, "steps": trial.steps, "success": trial.success, "milestones": trial.milestones,
+            "steps_over_base": len(over),
+            "goal_opened_while_over_base": any(s["goal_width"] >= CLOSED_BELOW for s in over),
+            "gap_mm_while_over_base": [round(float(min(s["offset"][2] for s in over)) * 1000, 1),
+                                       round(float(max(s["offset"][2] for s in over)) * 1000, 1)] if over else None,
+            "releases": releases,
+            "end": {"offset_mm": np.round(end["offset"] * 1000, 1).tolist(), "held": end["held"],
+                    "upright": end["upright"]}}
+
+
+def probe(runs: Path, cell: str, trials: int) -> dict:
+    evaluation = json.loads((runs / f"{cell}.eval.json").read_text())
+    seeds = [t["seed"] for t in evaluation["per_trial"] if t["milestones"]["over_base"]][:trials]
+    followed = [follow(runs / f"{cell}.pt", evaluation["protocol"], seed) for seed in seeds]
+    by_seed = {t["seed"]: t for t in evaluation["per_trial"]}
+    return {"trials_over_base": len(seeds),
+            "same_milestones_as_the_evaluation": all(f["milestones"] == by_seed[f["seed"]]["milestones"]
+                                                     for f in followed),
+            "goal_opened_while_over_base": sum(f["goal_opened_while_over_base"] for f in followed),
+            "released_while_over_base": sum(any(r["was_over"] for r in f["releases"]) for f in followed),
+            "trials": followed}
+
+
+if __name__ == "__main__":
+    runs, cells = Path(sys.argv[1]), sys.argv[2].split(",")
+    trials = int(sys.argv[3]) if len(sys.argv) > 3 else 20
+    print(json.dumps({cell: probe(runs, cell, trials) for cell in cells}, indent=2))
