@@ -24,42 +24,63 @@ TINY_TRAIN = ["cameras=wrist,front", "image_size=32x48", "tactile_size=32x48", "
 def test_tiny_grid_end_to_end_then_resumes(small_bags, tmp_path):
     grid = [Cell("act", "vision", "random"), Cell("act", "vision", "vital"), Cell("diffusion", "tactile", "vital")]
     runs, docs = tmp_path / "runs", tmp_path / "docs"
-    kwargs = dict(bags=small_bags, runs=runs, docs=docs, episodes=3, trials=2, max_steps=4, workers=1, grid=grid,
+    kwargs = dict(bags=small_bags, docs=docs, episodes=3, trials=2, max_steps=4, workers=1,
                   pretrain_overrides=TINY_PRETRAIN, train_overrides=TINY_TRAIN, cache_dir=tmp_path / "cache",
                   command="vital reproduce --task usb_plug (tiny test grid)")
     lines = []
-    results = reproduce("usb_plug", "cpu", log=lines.append, **kwargs)
+    results = reproduce("usb_plug", "cpu", runs=runs, grid=grid, log=lines.append, **kwargs)
 
     assert set(results) == {c.name for c in grid}
+    stored = load_results(docs, "usb_plug", "cpu")  # the committed record the grid resumes from
+    assert stored == results
+    pretraining = json.loads((docs / "usb_plug_cpu.json").read_text())["pretraining"]
+    assert pretraining["steps"] == 4 and 0 <= pretraining["retrieval_top1_after"] <= 1
     for cell in grid:
-        result = json.loads((runs / f"{cell.name}.eval.json").read_text())
+        result = stored[cell.name]
         assert result["trials"] == 2 and result["cell"] == {"policy": cell.policy, "modality": cell.modality,
                                                             "init": cell.init}
         assert result["kind"] == cell.policy and result["modality"] == cell.modality
+        assert result["encoders"] == (pretraining if cell.init == "vital" else None)
         assert [t["seed"] for t in result["per_trial"]] == [1000, 1001]
         assert all(t["steps"] <= 4 for t in result["per_trial"])
         assert (runs / "videos" / cell.name / "usb_plug_seed1000.mp4").stat().st_size > 0
     report = (docs / "usb_plug_cpu.md").read_text()
     assert "vital reproduce --task usb_plug (tiny test grid)" in report
-    assert report_table("usb_plug", load_results(runs)) in report
+    assert report_table("usb_plug", stored) in report
     assert (docs / "usb_plug_cpu.png").stat().st_size > 1000
     assert "| act | vision |" in report and "| diffusion | tactile |" in report
     assert "| diffusion | vision |" not in report  # only cells that ran are reported
     assert "trials that reached: lifted" in report
 
+    # On another machine (no runs folder) the finished grid is skipped from the record alone:
+    # no demos are looked at, nothing is pretrained or trained.
     stamps = {p.name: p.stat().st_mtime_ns for p in runs.iterdir() if p.is_file()}
     lines.clear()
-    again = reproduce("usb_plug", "cpu", log=lines.append, **kwargs)
-    assert again == results
-    assert sum("evaluated already, skipped" in line for line in lines) == len(grid)
-    assert any("(finished)" in line for line in lines)  # pretraining is not rerun either
+    elsewhere = tmp_path / "other_machine_runs"
+    assert reproduce("usb_plug", "cpu", runs=elsewhere, grid=grid, log=lines.append, **kwargs) == results
+    assert sum("evaluated already" in line for line in lines) == len(grid) and len(lines) == len(grid)
+    assert not elsewhere.exists()
+
+    # A cell added later trains on the finished encoders; the others are not rerun.
+    lines.clear()
+    more = reproduce("usb_plug", "cpu", runs=runs, grid=[*grid, Cell("act", "tactile", "vital")],
+                     log=lines.append, **kwargs)
+    assert sum("evaluated already" in line for line in lines) == len(grid)
+    assert any("(finished)" in line for line in lines)  # pretraining is not rerun
+    assert {name: more[name] for name in results} == results and more["act_tactile_vital"]["trials"] == 2
     assert {p.name: p.stat().st_mtime_ns for p in runs.iterdir() if p.name in stamps} == stamps
 
-    # --report-only rewrites the report from the finished cells and runs nothing
-    assert main(["reproduce", "--task", "usb_plug", "--runs", str(runs), "--docs", str(tmp_path / "again"),
-                 "--report-only"]) == 0
-    assert report_table("usb_plug", results) in (tmp_path / "again" / "usb_plug_cpu.md").read_text()
+    # --report-only rewrites the report from the record and runs nothing
+    (docs / "usb_plug_cpu.md").unlink()
+    assert main(["reproduce", "--task", "usb_plug", "--docs", str(docs), "--report-only"]) == 0
+    assert report_table("usb_plug", more) in (docs / "usb_plug_cpu.md").read_text()
     assert {p.name: p.stat().st_mtime_ns for p in runs.iterdir() if p.name in stamps} == stamps
+
+
+def test_a_file_that_is_not_a_grid_record_is_refused(tmp_path):
+    (tmp_path / "usb_plug_cpu.json").write_text('{"act_vision_random": {}}')
+    with pytest.raises(ValueError, match="usb_plug_cpu.json: not a grid record"):
+        load_results(tmp_path, "usb_plug", "cpu")
 
 
 def test_grid_order_and_override_prefixes():
@@ -107,6 +128,9 @@ def test_claims_are_judged_by_the_stated_rule_on_hand_made_cells():
     strain = verdict("pretraining lowers the strain, vision-only (ACT)")
     assert strain["verdict"] == "reproduced" and strain["measured"] == "0.310 -> 0.110 px (-65%)" and strain["p"] < 1e-3
     assert verdict("pretraining lowers the strain, vision-only (DP)")["verdict"] == "no difference"
+    without_trials = {**results, "act_vision_vital": {k: v for k, v in results["act_vision_vital"].items()
+                                                      if k != "per_trial"}}
+    assert check(by_claim["pretraining lowers the strain, vision-only (ACT)"], without_trials)["verdict"] == "not judged"
     assert verdict("tactile-only DP never succeeds") == {"measured": "0/20 and 1/20", "p": None, "verdict": "contradicted"}
     touch = verdict("touch raises success, random encoders (DP)")
     assert touch["verdict"] == "not run" and "diffusion_visuotactile_random" in touch["measured"]

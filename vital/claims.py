@@ -123,6 +123,8 @@ def check(claim: Claim, results: dict[str, dict]) -> dict:
         return {"measured": f"{a}/{n} -> {b}/{m}", "p": p, "verdict": _comparison(b / m - a / n, p),
                 "milestones": reached}
     if claim.kind == "lower strain":
+        if any("per_trial" not in r for r in cells):
+            return {"measured": "per-trial strains not recorded", "p": None, "verdict": "not judged"}
         before, after = ([t["strain"] for t in r["per_trial"]] for r in cells)
         p = float(mannwhitneyu(before, after, alternative="two-sided").pvalue)
         median_before, median_after = cells[0]["strain_median"], cells[1]["strain_median"]

@@ -182,7 +182,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     command = "vital " + " ".join(shlex.quote(a) for a in sys.argv[1:] if a != "--report-only")
     if args.report_only:
         runs = Path(args.runs) if args.runs else default_runs(args.task, args.profile)
-        print(f"report: {write_report(args.task, args.profile, runs, Path(args.docs), command)}")
+        print(f"report: {write_report(args.task, args.profile, Path(args.docs), command, runs)}")
         return 0
     results = reproduce(args.task, args.profile, bags=Path(args.bags), runs=Path(args.runs) if args.runs else None,
                         docs=Path(args.docs), episodes=args.episodes, trials=args.trials, noise=args.noise,
@@ -251,7 +251,8 @@ def _add_learning_commands(sub, bench_sub) -> None:
     rep.add_argument("--profile", choices=["cpu", "paper"], default="cpu")
     rep.add_argument("--bags", default="bags", help="demos are reused from / collected into BAGS/<task>")
     rep.add_argument("--episodes", type=int, default=100, help="demonstrations to have (paper: 100)")
-    rep.add_argument("--runs", help="checkpoints and per-cell results (default runs/reproduce/<task>_<profile>)")
+    rep.add_argument("--runs", help="demos' encoders, checkpoints and videos (default runs/reproduce/<task>_<profile>); "
+                     "the cells' records go to DOCS/<task>_<profile>.json")
     rep.add_argument("--docs", default="docs/results", help="where the report, its JSON and its chart go")
     rep.add_argument("--policies", default="act,diffusion")
     rep.add_argument("--modalities", default="vision,visuotactile,tactile")

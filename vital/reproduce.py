@@ -7,10 +7,14 @@
 2. VITaL pretraining of the encoders on them (<runs>/encoders.pt);
 3. one cell per (policy, modality, encoders): ACT and Diffusion Policy x vision / visuotactile /
    tactile x random / VITaL initialisation, trained (<runs>/<cell>.pt) and evaluated with the
-   paper's protocol (20 trials, 2.5 mm goal noise, the test gel pad; <runs>/<cell>.eval.json);
+   paper's protocol (20 trials, 2.5 mm goal noise, the test gel pad);
 4. docs/results/<task>_<profile>.md (the table beside the paper's numbers) and a bar chart.
-Every stage resumes: an evaluated cell is skipped, a half-trained one continues from its resume
-file, and the report is rewritten from whatever cells are finished.
+
+Each evaluated cell's record (summary and per-trial records) goes into docs/results/<task>_<profile>.json
+as soon as it is measured. That file is committed, so the grid resumes from it on any machine: an
+evaluated cell is skipped, a half-trained one continues from its resume file in <runs>, demos are
+collected and the encoders pretrained only while a cell that needs them is left, and the report is
+rewritten from whatever cells are finished.
 """
 
 from __future__ import annotations
@@ -82,46 +86,83 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
               pad: str = "test", max_steps: int = 300, workers: int = 2, grid: list[Cell] | None = None,
               pretrain_overrides: list[str] | None = None, train_overrides: list[str] | None = None,
               cache_dir: Path | None = None, video: bool = True, command: str = "", log=print) -> dict:
-    """Run (or resume) the grid; returns {cell name: evaluation summary} of the finished cells.
+    """Run (or resume) the grid; returns {cell name: evaluation record} of the grid's cells.
     With ``video`` the first trial of each cell is filmed to <runs>/videos/<cell>/."""
-    from .pretrain import make_config as pretrain_config
-    from .pretrain import pretrain
     from .train import make_config as train_config
     from .train import train
 
     runs = Path(runs or default_runs(task, profile))
-    runs.mkdir(parents=True, exist_ok=True)
     grid = cells() if grid is None else grid
-    folder = ensure_demos(bags, task, episodes, log)
-
-    encoders = runs / "encoders.pt"
-    config = pretrain_config(profile, pretrain_overrides)
-    if _finished_pretraining(runs, config.steps):
-        log(f"encoders: {encoders} (finished)")
-    else:
-        pretrain(folder, config, encoders, cache_dir=cache_dir, log=log)
-
-    results = {}
+    store_path = Path(docs) / f"{task}_{profile}.json"
+    store = load_store(store_path)
+    protocol = {"task": task, "trials": trials, "noise": noise, "pad": pad, "max_steps": max_steps}
+    todo = [cell for cell in grid if store["cells"].get(cell.name, {}).get("protocol") != protocol]
     for cell in grid:
-        result_path = runs / f"{cell.name}.eval.json"
-        protocol = {"task": task, "trials": trials, "noise": noise, "pad": pad, "max_steps": max_steps}
-        if result_path.is_file() and json.loads(result_path.read_text()).get("protocol") == protocol:
-            log(f"{cell.name}: evaluated already, skipped")
-            results[cell.name] = json.loads(result_path.read_text())
-            continue
-        checkpoint = runs / f"{cell.name}.pt"
-        config = train_config(cell.policy, profile, cell.modality, encoders if cell.init == "vital" else None,
-                              overrides_for(cell.policy, train_overrides))
-        metrics = train(cell.policy, folder, config, checkpoint, cache_dir=cache_dir, log=log)
-        log(f"{cell.name}: evaluating {trials} trials")
-        result = evaluate(checkpoint, task, trials=trials, noise=noise, pad=pad, max_steps=max_steps, workers=workers,
-                          video_dir=runs / "videos" / cell.name if video else None)
-        result.update(protocol=protocol, cell=cell.__dict__, train=metrics)
-        result_path.write_text(json.dumps(result, indent=2) + "\n")
-        results[cell.name] = result
-        write_report(task, profile, runs, docs, command)
-    write_report(task, profile, runs, docs, command)
-    return results
+        if cell not in todo:
+            log(f"{cell.name}: evaluated already ({store_path}), skipped")
+    if todo:
+        runs.mkdir(parents=True, exist_ok=True)
+        folder = ensure_demos(bags, task, episodes, log)
+        encoders, pretraining = runs / "encoders.pt", None
+        if any(cell.init == "vital" for cell in todo):
+            pretraining = _pretrained(folder, profile, pretrain_overrides, encoders, cache_dir, log)
+            if store["pretraining"] and store["pretraining"] != pretraining:
+                log(f"warning: these encoders (retrieval top-1 {pretraining['retrieval_top1_after']:.3f}) differ from "
+                    f"the ones of the cells already in {store_path} "
+                    f"({store['pretraining']['retrieval_top1_after']:.3f}); each cell's record names its own")
+            store["pretraining"] = pretraining
+        for cell in todo:
+            checkpoint = runs / f"{cell.name}.pt"
+            config = train_config(cell.policy, profile, cell.modality, encoders if cell.init == "vital" else None,
+                                  overrides_for(cell.policy, train_overrides))
+            metrics = train(cell.policy, folder, config, checkpoint, cache_dir=cache_dir, log=log)
+            log(f"{cell.name}: evaluating {trials} trials")
+            result = evaluate(checkpoint, task, trials=trials, noise=noise, pad=pad, max_steps=max_steps,
+                              workers=workers, video_dir=runs / "videos" / cell.name if video else None)
+            result.update(protocol=protocol, cell=cell.__dict__, train=metrics,
+                          encoders=pretraining if cell.init == "vital" else None)
+            store["cells"][cell.name] = result
+            _write_store(store_path, store)
+            write_report(task, profile, docs, command, runs)
+    write_report(task, profile, docs, command, runs)
+    stored = load_store(store_path)["cells"]
+    return {cell.name: stored[cell.name] for cell in grid}
+
+
+def _pretrained(folder: Path, profile: str, overrides: list[str] | None, encoders: Path, cache_dir, log) -> dict:
+    """The scalar metrics of the encoders at ``encoders``, pretraining them first unless finished."""
+    from .pretrain import make_config, pretrain
+
+    config = make_config(profile, overrides)
+    metrics_path = encoders.parent / "metrics.json"
+    if encoders.is_file() and metrics_path.is_file() and json.loads(metrics_path.read_text()).get("steps") == config.steps:
+        log(f"encoders: {encoders} (finished)")
+        metrics = json.loads(metrics_path.read_text())
+    else:
+        metrics = pretrain(folder, config, encoders, cache_dir=cache_dir, log=log)
+    return {k: v for k, v in metrics.items() if isinstance(v, (int, float, str))}
+
+
+def load_store(path: Path) -> dict:
+    """{"pretraining": scalar metrics of the latest encoders, "cells": {cell name: record}}."""
+    path = Path(path)
+    if not path.is_file():
+        return {"pretraining": {}, "cells": {}}
+    store = json.loads(path.read_text())
+    if set(store) != {"pretraining", "cells"}:
+        raise ValueError(f"{path}: not a grid record (expected the keys 'pretraining' and 'cells')")
+    return store
+
+
+def _write_store(path: Path, store: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_suffix(".json.partial")
+    partial.write_text(json.dumps(store, indent=1) + "\n")
+    partial.replace(path)  # a run killed mid-write leaves the last complete record
+
+
+def load_results(docs: Path, task: str, profile: str) -> dict[str, dict]:
+    return load_store(Path(docs) / f"{task}_{profile}.json")["cells"]
 
 
 def overrides_for(policy: str, overrides: list[str] | None) -> list[str]:
@@ -138,11 +179,6 @@ def overrides_for(policy: str, overrides: list[str] | None) -> list[str]:
     return chosen
 
 
-def _finished_pretraining(runs: Path, steps: int) -> bool:
-    metrics = runs / "metrics.json"
-    return (runs / "encoders.pt").is_file() and metrics.is_file() and json.loads(metrics.read_text()).get("steps") == steps
-
-
 # --- the report ----------------------------------------------------------------------------------
 
 def _percent(x: float | None) -> str:
@@ -154,10 +190,6 @@ def _measured(result: dict | None) -> str:
         return "not run"
     low, high = result["wilson_95"]
     return f"{100 * result['success_rate']:.0f}% [{100 * low:.0f}, {100 * high:.0f}]"
-
-
-def load_results(runs: Path) -> dict[str, dict]:
-    return {p.name[:-len(".eval.json")]: json.loads(p.read_text()) for p in sorted(Path(runs).glob("*.eval.json"))}
 
 
 def report_table(task: str, results: dict[str, dict]) -> str:
@@ -220,16 +252,14 @@ def bar_chart(task: str, results: dict[str, dict], path: Path) -> None:
     plt.close(fig)
 
 
-def write_report(task: str, profile: str, runs: Path, docs: Path, command: str = "") -> Path:
-    """docs/<task>_<profile>.md and .png from the evaluated cells under ``runs``."""
-    results = load_results(runs)
+def write_report(task: str, profile: str, docs: Path, command: str = "", runs: Path | None = None) -> Path:
+    """docs/<task>_<profile>.md and .png from the evaluated cells in docs/<task>_<profile>.json."""
     docs = Path(docs)
-    docs.mkdir(parents=True, exist_ok=True)
     name = f"{task}_{profile}"
+    store = load_store(docs / f"{name}.json")
+    results, pretraining = store["cells"], store["pretraining"]
+    docs.mkdir(parents=True, exist_ok=True)
     bar_chart(task, results, docs / f"{name}.png")
-    (docs / f"{name}.json").write_text(json.dumps({k: {key: v for key, v in r.items() if key != "per_trial"}
-                                                   for k, r in results.items()}, indent=2) + "\n")
-    pretraining = json.loads((runs / "metrics.json").read_text()) if (runs / "metrics.json").is_file() else {}
     any_result = next(iter(results.values()), {})
     protocol = any_result.get("protocol", {})
     text = [f"# {task}, {profile} profile: the paper's grid in simulation", "",
@@ -252,13 +282,16 @@ def write_report(task: str, profile: str, runs: Path, docs: Path, command: str =
              "Success compared by Fisher's exact test, strain by the Mann-Whitney U test on the per-trial "
              "strains (both two-sided); reproduced = the paper's direction with p < 0.05 (`vital/claims.py`).", "",
              claims_table(task, results), "", "## Cells", ""]
-    for cell_name, r in results.items():
+    for cell_name, r in sorted(results.items()):
         reasons = ", ".join(f"{k}: {v}" for k, v in r["failure_reasons"].items()) or "none"
         train = r.get("train", {})
         reached = ", ".join(f"{k} {v}/{r['trials']}" for k, v in r.get("milestones", {}).items()) or "not recorded"
+        encoders = r.get("encoders")
         text.append(f"- `{cell_name}`: {r['success_rate'] * r['trials']:.0f}/{r['trials']}, mean length "
                     f"{r['mean_episode_length']:.0f} steps, failures: {reasons}; trials that reached: {reached}; "
-                    f"best validation loss {train.get('best_val_loss', float('nan')):.4f} at step {train.get('best_step')}")
+                    f"best validation loss {train.get('best_val_loss', float('nan')):.4f} at step {train.get('best_step')}"
+                    + (f"; encoders' retrieval top-1 {encoders['retrieval_top1_after']:.3f}" if encoders else ""))
+    runs = runs or default_runs(task, profile)
     text += ["", f"Videos of each cell's first trial (six cameras and the GelSight preview): `{runs}/videos/` "
              "(not committed; `vital eval --policy <cell>.pt --video DIR --video-seeds S` films any trial)."]
     path = docs / f"{name}.md"

@@ -2,12 +2,12 @@
 closed-loop trials.
 
 Reruns the evaluation trials of a grid cell that held the top block over the lower one (seeds,
-noise and pad from the cell's .eval.json; `vital.evaluate.run_trial`, so the same rollouts) and
-follows, at each step, where the top block is in the lower block's frame and whether the fingers
-hold it. For each trial it reports whether the goal ever opened while the block was over the lower
-one, each release (both pads held the block, then not): the block's offset over the lower block's
-centre and the gap between their faces at that moment, and where the block was 10 steps later;
-and which of the task's success conditions held at the end.
+noise and pad from the cell's record in docs/results/<task>_<profile>.json; `vital.evaluate.run_trial`,
+so the same rollouts) and follows, at each step, where the top block is in the lower block's frame
+and whether the fingers hold it. For each trial it reports how long the block rested on the lower
+one, the widest goal sent while it was over it (the fingers let go only of a goal wider than the
+block), each release (both pads held the block, then not) with the block's offset and gap over the
+lower block then and 10 steps later, and where the block was at the end.
 
     .venv/bin/python docs/results/analysis/place_probe.py RUNS CELL[,CELL...] [TRIALS] > OUT.json
     # e.g. runs/reproduce/cube_stack_cpu act_vision_random,act_vision_vital 8
@@ -19,9 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from grasp_contact import CLOSED_BELOW  # this script's folder is on sys.path
 from sim_bridge.tasks.base import tilt
 from vital.evaluate import run_trial
+from vital.reproduce import load_store
+
+DOCS = Path(__file__).resolve().parents[1]  # docs/results: the grid's record of each cell's trials
 
 SETTLE = 10  # steps after a release at which the block's place is read
 
@@ -38,6 +40,7 @@ def follow(policy: Path, protocol: dict, seed: int) -> dict:
     def on_step(lab, goal, info):
         task, data = lab.task, lab.data
         steps.append({"held": task.grasped(data, task.top), "offset": local_offset(task, data),
+                      "block_width": 2 * float(task.top_half[1]),
                       "goal_width": float(goal[3]), "over": lab.milestones()["over_base"],
                       "upright": bool(tilt(data.xmat[task.top]) < np.deg2rad(10))})
 
@@ -51,10 +54,15 @@ def follow(policy: Path, protocol: dict, seed: int) -> dict:
                              "was_over": steps[i - 1]["over"],
                              "offset_mm_10_steps_later": np.round(later["offset"] * 1000, 1).tolist()})
     over = [s for s in steps if s["over"]]
+    # the goals sent while the block was over the base: each step's goal acts on the previous state
+    goals_over = [later["goal_width"] for s, later in zip(steps, steps[1:]) if s["over"]]
+    block_width = steps[0]["block_width"]
     end = steps[-1]
     return {"seed": seed, "steps": trial.steps, "success": trial.success, "milestones": trial.milestones,
             "steps_over_base": len(over),
-            "goal_opened_while_over_base": any(s["goal_width"] >= CLOSED_BELOW for s in over),
+            "widest_goal_mm_while_over_base": round(max(goals_over) * 1000, 1) if goals_over else None,
+            "goal_wider_than_block_while_over_base": any(w > block_width for w in goals_over),
+            "steps_resting_on_base": int(sum(s["over"] and abs(s["offset"][2]) < 0.002 for s in steps)),
             "gap_mm_while_over_base": [round(float(min(s["offset"][2] for s in over)) * 1000, 1),
                                        round(float(max(s["offset"][2] for s in over)) * 1000, 1)] if over else None,
             "releases": releases,
@@ -63,14 +71,15 @@ def follow(policy: Path, protocol: dict, seed: int) -> dict:
 
 
 def probe(runs: Path, cell: str, trials: int) -> dict:
-    evaluation = json.loads((runs / f"{cell}.eval.json").read_text())
+    evaluation = load_store(DOCS / f"{runs.name}.json")["cells"][cell]  # runs/reproduce/<task>_<profile>
     seeds = [t["seed"] for t in evaluation["per_trial"] if t["milestones"]["over_base"]][:trials]
     followed = [follow(runs / f"{cell}.pt", evaluation["protocol"], seed) for seed in seeds]
     by_seed = {t["seed"]: t for t in evaluation["per_trial"]}
     return {"trials_over_base": len(seeds),
             "same_milestones_as_the_evaluation": all(f["milestones"] == by_seed[f["seed"]]["milestones"]
                                                      for f in followed),
-            "goal_opened_while_over_base": sum(f["goal_opened_while_over_base"] for f in followed),
+            "rested_on_base": sum(f["steps_resting_on_base"] > 0 for f in followed),
+            "goal_wider_than_block_while_over_base": sum(f["goal_wider_than_block_while_over_base"] for f in followed),
             "released_while_over_base": sum(any(r["was_over"] for r in f["releases"]) for f in followed),
             "trials": followed}
 
