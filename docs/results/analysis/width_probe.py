@@ -29,6 +29,7 @@ from grasp_contact import CLOSED_BELOW, CONTACT_DEPTH  # this script's folder is
 from vital.dataset import Preprocessing, load_episodes, split_episodes
 from vital.policies.act.modeling_act import TemporalEnsembler
 from vital.train import load_policy, windows
+
 BEFORE, DURING = range(-3, 1), range(2, 6)  # frames relative to t*
 CELLS = ["act_vision_random", "act_vision_vital", "act_visuotactile_random", "act_visuotactile_vital",
          "act_tactile_random", "act_tactile_vital"]
