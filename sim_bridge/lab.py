@@ -60,7 +60,9 @@ class LabConfig:
     control_hz: int = 10
     max_steps: int = MAX_STEPS
     workspace_low: tuple[float, float, float] = (0.25, -0.35, 0.0)
-    workspace_high: tuple[float, float, float] = (0.75, 0.35, 0.45)
+    # Within the Panda's reach with the gripper pointing down: at x = 0.70 m and z >= 0.40 m the
+    # arm is stretched near its singularity and the impedance law oscillates (tests/test_controller.py)
+    workspace_high: tuple[float, float, float] = (0.65, 0.35, 0.40)
     start_jitter: tuple[float, float, float] = (0.03, 0.03, 0.02)
     gains: ImpedanceGains = field(default_factory=ImpedanceGains)
 

@@ -1,5 +1,7 @@
 """Cartesian impedance controller on the real Panda model: step response, clamping, torque limits."""
 
+import itertools
+
 import mujoco
 import numpy as np
 import pytest
@@ -108,9 +110,25 @@ def test_lab_clamps_goals_to_workspace_and_reports_it():
         for _ in range(30):
             _, info = lab.step([2.0, -3.0, 0.2, 0.5])
         ee = lab.observe()["ee_pos"]
-        # the arm settles at the clamped goal (the workspace corner is near the Panda's reach)
-        assert np.linalg.norm(ee - info["goal"][:3]) < 0.01
+        assert np.linalg.norm(ee - info["goal"][:3]) < 0.01  # the arm settles at the clamped goal
         assert np.all(ee >= np.array(low) - 0.01) and np.all(ee <= np.array(high) + 0.01)
+
+
+def test_every_corner_of_the_workspace_is_held_steadily():
+    """The box lies within the arm's reach: held at each corner, the hand stays within 2 mm of it
+    (near the stretched-arm singularity the impedance law would oscillate by centimetres)."""
+    with Lab(LabConfig(render=False)) as lab:
+        low, high = lab.config.workspace_low, lab.config.workspace_high
+        for corner in itertools.product(*zip(low, high)):
+            lab.reset("cube_stack", seed=0)
+            for _ in range(40):
+                lab.step([*corner, 0.04])
+            held = []
+            for _ in range(20):
+                lab.step([*corner, 0.04])
+                held.append(lab.observe()["ee_pos"])
+            errors = np.linalg.norm(np.array(held) - corner, axis=1)
+            assert errors.max() < 0.002, (corner, errors.max())
 
 
 def test_gains_reject_bad_values():

@@ -41,6 +41,7 @@ def test_tiny_grid_end_to_end_then_resumes(small_bags, tmp_path):
                                                             "init": cell.init}
         assert result["kind"] == cell.policy and result["modality"] == cell.modality
         assert result["encoders"] == (pretraining if cell.init == "vital" else None)
+        assert result["command"] == kwargs["command"]
         assert [t["seed"] for t in result["per_trial"]] == [1000, 1001]
         assert all(t["steps"] <= 4 for t in result["per_trial"])
         assert (runs / "videos" / cell.name / "usb_plug_seed1000.mp4").stat().st_size > 0

@@ -120,7 +120,7 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
             result = evaluate(checkpoint, task, trials=trials, noise=noise, pad=pad, max_steps=max_steps,
                               workers=workers, video_dir=runs / "videos" / cell.name if video else None)
             result.update(protocol=protocol, cell=cell.__dict__, train=metrics,
-                          encoders=pretraining if cell.init == "vital" else None)
+                          encoders=pretraining if cell.init == "vital" else None, command=command)
             store["cells"][cell.name] = result
             _write_store(store_path, store)
             write_report(task, profile, docs, command, runs)
@@ -264,8 +264,12 @@ def write_report(task: str, profile: str, docs: Path, command: str = "", runs: P
     protocol = any_result.get("protocol", {})
     text = [f"# {task}, {profile} profile: the paper's grid in simulation", "",
             "Written by `vital reproduce`; every figure below is measured by it (none is typed in).", ""]
-    if command:
-        text += ["```", command, "```", ""]
+    # the runs that evaluated these cells: a grid resumed with other cell choices has several
+    commands = sorted({r["command"] for r in results.values() if r.get("command")})
+    if not commands and command:
+        commands = [command]
+    if commands:
+        text += ["```", *commands, "```", ""]
     if pretraining:
         text += [f"Pretraining: retrieval top-1 {pretraining.get('retrieval_top1_before', float('nan')):.3f} before, "
                  f"{pretraining.get('retrieval_top1_after', float('nan')):.3f} after "
