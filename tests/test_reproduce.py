@@ -79,9 +79,10 @@ def test_tiny_grid_end_to_end_then_resumes(small_bags, tmp_path):
 
 
 def test_a_file_that_is_not_a_grid_record_is_refused(tmp_path):
-    (tmp_path / "usb_plug_cpu.json").write_text('{"act_vision_random": {}}')
-    with pytest.raises(ValueError, match="usb_plug_cpu.json: not a grid record"):
-        load_results(tmp_path, "usb_plug", "cpu")
+    for text in ('{"act_vision_random": {}}', '{"pretraining": {}, "cells": {"act_vi'):  # another format; cut short
+        (tmp_path / "usb_plug_cpu.json").write_text(text)
+        with pytest.raises(ValueError, match="usb_plug_cpu.json: not a grid record"):
+            load_results(tmp_path, "usb_plug", "cpu")
 
 
 def test_grid_order_and_override_prefixes():

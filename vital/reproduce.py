@@ -110,7 +110,6 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
                 log(f"warning: these encoders (retrieval top-1 {pretraining['retrieval_top1_after']:.3f}) differ from "
                     f"the ones of the cells already in {store_path} "
                     f"({store['pretraining']['retrieval_top1_after']:.3f}); each cell's record names its own")
-            store["pretraining"] = pretraining
         for cell in todo:
             checkpoint = runs / f"{cell.name}.pt"
             config = train_config(cell.policy, profile, cell.modality, encoders if cell.init == "vital" else None,
@@ -121,8 +120,7 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
                               workers=workers, video_dir=runs / "videos" / cell.name if video else None)
             result.update(protocol=protocol, cell=cell.__dict__, train=metrics,
                           encoders=pretraining if cell.init == "vital" else None, command=command)
-            store["cells"][cell.name] = result
-            _write_store(store_path, store)
+            _record(store_path, cell.name, result)
             write_report(task, profile, docs, command, runs)
     write_report(task, profile, docs, command, runs)
     stored = load_store(store_path)["cells"]
@@ -144,17 +142,25 @@ def _pretrained(folder: Path, profile: str, overrides: list[str] | None, encoder
 
 
 def load_store(path: Path) -> dict:
-    """{"pretraining": scalar metrics of the latest encoders, "cells": {cell name: record}}."""
+    """{"pretraining": scalar metrics of the encoders the latest VITaL cell used, "cells": {cell name: record}}."""
     path = Path(path)
     if not path.is_file():
         return {"pretraining": {}, "cells": {}}
-    store = json.loads(path.read_text())
-    if set(store) != {"pretraining", "cells"}:
+    try:
+        store = json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{path}: not a grid record ({error})") from None
+    if not isinstance(store, dict) or set(store) != {"pretraining", "cells"}:
         raise ValueError(f"{path}: not a grid record (expected the keys 'pretraining' and 'cells')")
     return store
 
 
-def _write_store(path: Path, store: dict) -> None:
+def _record(path: Path, cell: str, result: dict) -> None:
+    """Add one evaluated cell to the record, read afresh (another grid run may have added cells)."""
+    store = load_store(path)
+    store["cells"][cell] = result
+    if result["encoders"]:
+        store["pretraining"] = result["encoders"]
     path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_suffix(".json.partial")
     partial.write_text(json.dumps(store, indent=1) + "\n")
