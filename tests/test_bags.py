@@ -168,3 +168,26 @@ def test_a_stacking_demo_goes_on_past_the_success_with_the_hand_open(tmp_path):
     assert len(episode) == int(facts["steps"])
     assert (episode.goal[-tail:, 3] > 0.01).all()  # the goal is open
     assert episode.state[-1, 3] > episode.state[int(facts["outcome_step"]) - 1, 3] + 0.01  # and so is the hand
+
+
+def test_demo_goal_extent_spans_every_goal_sent(small_bags, tmp_path):
+    """`vital bench workspace --bags`: the box of the demos' goals, checked with the mcap reader."""
+    from vital.bench import demo_goal_extent
+
+    extent = demo_goal_extent(small_bags)
+    goals = np.array([[m.ros_msg.pose.position.x, m.ros_msg.pose.position.y, m.ros_msg.pose.position.z]
+                      for mcap_file in sorted(small_bags.glob("**/*.mcap"))
+                      for m in read_ros2_messages(str(mcap_file), topics=[t.GOAL_POSE])])
+    assert extent["episodes"] == 3 and extent["goals"] == len(goals) > 0
+    np.testing.assert_allclose(extent["low"], goals.min(axis=0), atol=1e-4)
+    np.testing.assert_allclose(extent["high"], goals.max(axis=0), atol=1e-4)
+    with pytest.raises(ValueError, match="no finished episode bags"):
+        demo_goal_extent(tmp_path)
+
+
+def test_a_bad_workspace_corner_is_one_line_error(capsys):
+    from vital.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["bench", "workspace", "--high", "0.6,nan,0.4"])
+    assert "expected x,y,z in metres, got '0.6,nan,0.4'" in capsys.readouterr().err

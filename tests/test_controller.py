@@ -1,7 +1,5 @@
 """Cartesian impedance controller on the real Panda model: step response, clamping, torque limits."""
 
-import itertools
-
 import mujoco
 import numpy as np
 import pytest
@@ -117,18 +115,19 @@ def test_lab_clamps_goals_to_workspace_and_reports_it():
 def test_every_corner_of_the_workspace_is_held_steadily():
     """The box lies within the arm's reach: held at each corner, the hand stays within 2 mm of it
     (near the stretched-arm singularity the impedance law would oscillate by centimetres)."""
-    with Lab(LabConfig(render=False)) as lab:
-        low, high = lab.config.workspace_low, lab.config.workspace_high
-        for corner in itertools.product(*zip(low, high)):
-            lab.reset("cube_stack", seed=0)
-            for _ in range(40):
-                lab.step([*corner, 0.04])
-            held = []
-            for _ in range(20):
-                lab.step([*corner, 0.04])
-                held.append(lab.observe()["ee_pos"])
-            errors = np.linalg.norm(np.array(held) - corner, axis=1)
-            assert errors.max() < 0.002, (corner, errors.max())
+    from vital.bench import bench_workspace
+
+    result = bench_workspace()
+    assert len(result["corners"]) == 8
+    assert result["worst_error_mm"] < 2.0, result["corners"]
+
+
+def test_a_box_beyond_reach_is_measured_as_such():
+    """The same measure fails the old, larger box, whose far top corners the arm cannot hold."""
+    from vital.bench import bench_workspace
+
+    result = bench_workspace(high=(0.75, 0.35, 0.45))
+    assert result["worst_error_mm"] > 20.0, result["corners"]
 
 
 def test_gains_reject_bad_values():

@@ -82,6 +82,57 @@ def _tick_split(lab: Lab, task: str, seed: int, goals, calls: int = 5000) -> tup
     return 1e6 * controller / calls, 1e6 * physics / calls
 
 
+def bench_workspace(low=None, high=None, task: str = "cube_stack", settle_steps: int = 40,
+                    hold_steps: int = 20, bags=None) -> dict:
+    """How steadily the arm holds a goal at each corner of a workspace box (default: the lab's).
+
+    Each corner is approached from the task's home pose for ``settle_steps`` 10 Hz steps, then held
+    for ``hold_steps``; ``max_error_mm`` is the hand's largest distance from the corner while held,
+    ``peak_to_peak_mm`` the largest swing along one axis (an oscillation, rather than an offset).
+    With ``bags`` (a folder of episode bags) it adds the box the demonstrations' goals span.
+    """
+    import itertools
+
+    box = {"workspace_low": tuple(low)} if low is not None else {}
+    box |= {"workspace_high": tuple(high)} if high is not None else {}
+    config = LabConfig(render=False, tactile=False, **box)
+    corners = []
+    with Lab(config) as lab:
+        for corner in itertools.product(*zip(config.workspace_low, config.workspace_high)):
+            lab.reset(task, seed=0)
+            goal = [*corner, 0.04]
+            for _ in range(settle_steps):
+                lab.step(goal)
+            held = np.array([lab.step(goal)[0]["ee_pos"] for _ in range(hold_steps)])
+            corners.append({
+                "corner": [round(c, 3) for c in corner],
+                "max_error_mm": 1000 * float(np.linalg.norm(held - corner, axis=1).max()),
+                "peak_to_peak_mm": 1000 * float(np.ptp(held, axis=0).max()),
+            })
+    result = {
+        "task": task, "low": list(config.workspace_low), "high": list(config.workspace_high),
+        "settle_steps": settle_steps, "hold_steps": hold_steps, "corners": corners,
+        "worst_error_mm": max(c["max_error_mm"] for c in corners),
+    }
+    if bags is not None:
+        result["demo_goals"] = demo_goal_extent(bags)
+    return result
+
+
+def demo_goal_extent(root) -> dict:
+    """The box spanned by the goal positions sent in every finished episode bag under ``root``."""
+    from . import bags, messages, topics
+
+    episodes = bags.scan(root)["finished"]
+    if not episodes:
+        raise ValueError(f"{root}: no finished episode bags")
+    goals = np.array([messages.pose_position(message) for path in tqdm(episodes, desc="demo goals", unit="bag")
+                      for _, _, message in bags.read_messages(path, {topics.GOAL_POSE})])
+    return {"episodes": len(episodes), "goals": len(goals),
+            "low": [round(float(v), 4) for v in goals.min(axis=0)],
+            "high": [round(float(v), 4) for v in goals.max(axis=0)]}
+
+
 def bench_operators(tasks: list[str], episodes: int, first_seed: int = 0, goal_noise: float = 0.0,
                     blind: bool = False) -> dict:
     """Scripted success rate and episode length per task over seeds first_seed .. first_seed + episodes,

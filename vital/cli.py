@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -59,6 +60,23 @@ def _cmd_bench_gelsight(args: argparse.Namespace) -> int:
     else:
         print(f"GelSight: {result['ms_per_frame']:.2f} ms per frame (p95 {result['p95_ms']:.2f}) "
               f"over {result['frames']} frames of {args.task}")
+    return 0
+
+
+def _cmd_bench_workspace(args: argparse.Namespace) -> int:
+    from .bench import bench_workspace
+
+    result = bench_workspace(args.low, args.high, task=args.task, bags=args.bags)
+    if args.json:
+        _print_json(result)
+    else:
+        print(f"workspace {result['low']} .. {result['high']}: worst hold error {result['worst_error_mm']:.2f} mm")
+        for corner in result["corners"]:
+            print(f"  {corner['corner']}: max error {corner['max_error_mm']:.2f} mm, "
+                  f"peak to peak {corner['peak_to_peak_mm']:.2f} mm")
+        if "demo_goals" in result:
+            goals = result["demo_goals"]
+            print(f"demo goals ({goals['episodes']} episodes): {goals['low']} .. {goals['high']}")
     return 0
 
 
@@ -306,6 +324,17 @@ def _task_names() -> list[str]:
     return list(TASKS)
 
 
+def _point(text: str) -> tuple[float, float, float]:
+    """argparse type: x,y,z in metres."""
+    try:
+        point = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        point = ()
+    if len(point) != 3 or not all(map(math.isfinite, point)):
+        raise argparse.ArgumentTypeError(f"expected x,y,z in metres, got {text!r}")
+    return point
+
+
 def _task(name: str) -> str:
     """argparse type: a task name, or an error listing the valid ones."""
     from sim_bridge.tasks import TASKS
@@ -440,6 +469,14 @@ def build_parser() -> argparse.ArgumentParser:
     gel.add_argument("--all-cores", action="store_true", help="do not pin the process to one core")
     gel.add_argument("--json", action="store_true", help="print one JSON object")
     gel.set_defaults(func=_cmd_bench_gelsight)
+    box = bench_sub.add_parser("workspace", help="how steadily the arm holds a goal at each corner of the "
+                               "workspace box; with --bags, the box the demos' goals span")
+    box.add_argument("--low", type=_point, help="x,y,z (m) of the box's low corner (default: the lab's)")
+    box.add_argument("--high", type=_point, help="x,y,z (m) of the box's high corner (default: the lab's)")
+    box.add_argument("--task", type=_task, default="cube_stack", help="scene and home pose to start from")
+    box.add_argument("--bags", help="episode bags whose goals to span (e.g. bags/cube_stack)")
+    box.add_argument("--json", action="store_true", help="print one JSON object")
+    box.set_defaults(func=_cmd_bench_workspace)
     _add_recording_commands(sub, bench_sub)
     _add_learning_commands(sub, bench_sub)
     return parser

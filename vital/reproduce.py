@@ -133,9 +133,9 @@ def _pretrained(folder: Path, profile: str, overrides: list[str] | None, encoder
 
     config = make_config(profile, overrides)
     metrics_path = encoders.parent / "metrics.json"
-    if encoders.is_file() and metrics_path.is_file() and json.loads(metrics_path.read_text()).get("steps") == config.steps:
+    metrics = json.loads(metrics_path.read_text()) if encoders.is_file() and metrics_path.is_file() else {}
+    if metrics.get("steps") == config.steps:
         log(f"encoders: {encoders} (finished)")
-        metrics = json.loads(metrics_path.read_text())
     else:
         metrics = pretrain(folder, config, encoders, cache_dir=cache_dir, log=log)
     return {k: v for k, v in metrics.items() if isinstance(v, (int, float, str))}

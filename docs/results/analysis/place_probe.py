@@ -2,15 +2,16 @@
 closed-loop trials.
 
 Reruns the evaluation trials of a grid cell that held the top block over the lower one (seeds,
-noise and pad from the cell's record in docs/results/<task>_<profile>.json; `vital.evaluate.run_trial`,
+noise and pad from the cell's entry in the grid's RECORD, docs/results/<task>_<profile>.json;
+`vital.evaluate.run_trial`, with the cell's checkpoint from RUNS,
 so the same rollouts) and follows, at each step, where the top block is in the lower block's frame
 and whether the fingers hold it. For each trial it reports how long the block rested on the lower
 one, the widest goal sent while it was over it (the fingers let go only of a goal wider than the
 block), each release (both pads held the block, then not) with the block's offset and gap over the
 lower block then and 10 steps later, and where the block was at the end.
 
-    .venv/bin/python docs/results/analysis/place_probe.py RUNS CELL[,CELL...] [TRIALS] > OUT.json
-    # e.g. runs/reproduce/cube_stack_cpu act_vision_random,act_vision_vital 8
+    .venv/bin/python docs/results/analysis/place_probe.py RECORD RUNS CELL[,CELL...] [TRIALS] > OUT.json
+    # e.g. docs/results/cube_stack_cpu.json runs/reproduce/cube_stack_cpu act_vision_random,act_vision_vital 8
 """
 
 import json
@@ -22,8 +23,6 @@ import numpy as np
 from sim_bridge.tasks.base import tilt
 from vital.evaluate import run_trial
 from vital.reproduce import load_store
-
-DOCS = Path(__file__).resolve().parents[1]  # docs/results: the grid's record of each cell's trials
 
 SETTLE = 10  # steps after a release at which the block's place is read
 
@@ -70,8 +69,8 @@ def follow(policy: Path, protocol: dict, seed: int) -> dict:
                     "upright": end["upright"]}}
 
 
-def probe(runs: Path, cell: str, trials: int) -> dict:
-    evaluation = load_store(DOCS / f"{runs.name}.json")["cells"][cell]  # runs/reproduce/<task>_<profile>
+def probe(record: Path, runs: Path, cell: str, trials: int) -> dict:
+    evaluation = load_store(record)["cells"][cell]
     seeds = [t["seed"] for t in evaluation["per_trial"] if t["milestones"]["over_base"]][:trials]
     followed = [follow(runs / f"{cell}.pt", evaluation["protocol"], seed) for seed in seeds]
     by_seed = {t["seed"]: t for t in evaluation["per_trial"]}
@@ -85,6 +84,6 @@ def probe(runs: Path, cell: str, trials: int) -> dict:
 
 
 if __name__ == "__main__":
-    runs, cells = Path(sys.argv[1]), sys.argv[2].split(",")
-    trials = int(sys.argv[3]) if len(sys.argv) > 3 else 20
-    print(json.dumps({cell: probe(runs, cell, trials) for cell in cells}, indent=2))
+    record, runs, cells = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3].split(",")
+    trials = int(sys.argv[4]) if len(sys.argv) > 4 else 20
+    print(json.dumps({cell: probe(record, runs, cell, trials) for cell in cells}, indent=2))
