@@ -142,3 +142,5 @@ def test_claims_are_judged_by_the_stated_rule_on_hand_made_cells():
     # the paper's strain changes are usb_plug's; a block task's table shows none
     assert "| -65% (-20%) |" in report_table("usb_plug", results)
     assert "| -65% (n/a) |" in report_table("cube_stack", results)
+    tiny_drop = report_table("cube_stack", {**results, "diffusion_tactile_vital": cell_summary(1, [0.0999])})
+    assert "| +0% (n/a) |" in tiny_drop and "-0%" not in tiny_drop  # a change that rounds to 0 is not "-0%"

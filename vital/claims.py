@@ -129,7 +129,7 @@ def check(claim: Claim, results: dict[str, dict]) -> dict:
         p = float(mannwhitneyu(before, after, alternative="two-sided").pvalue)
         median_before, median_after = cells[0]["strain_median"], cells[1]["strain_median"]
         change = median_after / median_before - 1 if median_before > 0 else 0.0
-        return {"measured": f"{median_before:.3f} -> {median_after:.3f} px ({100 * change:+.0f}%)", "p": p,
+        return {"measured": f"{median_before:.3f} -> {median_after:.3f} px ({round(100 * change):+d}%)", "p": p,
                 "verdict": _comparison(median_before - median_after, p)}
     raise ValueError(f"claim {claim.text!r}: unknown kind {claim.kind!r}")
 
