@@ -64,10 +64,10 @@ def run_demo(out: Path, tasks: list[str] | None = None, seed: int = 0, moments: 
     return summary
 
 
-# Short runs of the cpu profile, so that the demo ends in minutes; `vital reproduce` uses the
-# profile's own lengths.
-DEMO_PRETRAIN = ["steps=300", "val_every=100"]
-DEMO_TRAIN = ["steps=1000", "val_every=250"]
+# Short runs of the cpu profile, so that the demo ends within 15 minutes even on the slowest 2-core
+# machine seen (13 min there; docs/benchmarks.md); `vital reproduce` uses the profile's own lengths.
+DEMO_PRETRAIN = ["steps=150", "val_every=50"]
+DEMO_TRAIN = ["steps=400", "val_every=100"]
 
 
 def end_to_end(out: Path, episodes: int = 10, trials: int = 4) -> dict:
