@@ -4,6 +4,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 _started: list[subprocess.Popen] = []
 
@@ -38,6 +39,11 @@ def monitor(tmp_path, topics, duration):
     quoted = ",".join(f"'{x}'" for x in topics)
     proc = node("monitor_node", f"topics:=[{quoted}]", f"duration:={float(duration)}", f"out:={out}")
     return proc, out
+
+
+def wait_matched(out, timeout: float = 60.0) -> None:
+    """Wait until the monitor writing ``out`` has discovered a publisher on each of its topics."""
+    wait_for(Path(f"{out}.matched").exists, timeout, "the monitor to discover a publisher on each topic")
 
 
 def trigger(service: str, timeout: float = 60.0) -> str:

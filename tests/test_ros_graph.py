@@ -19,7 +19,7 @@ from vital import messages as msg
 from vital import topics as t
 from vital.bringup import BringupConfig, Graph
 
-from ros_procs import monitor, node, stop, wait_for
+from ros_procs import monitor, node, stop, wait_for, wait_matched
 
 H, W = 24, 32  # small camera images keep the graph light on two cores
 
@@ -240,6 +240,7 @@ def test_vr_teleop_over_websocket_moves_the_arm_and_labels_the_episode(tmp_path)
             return False
 
     wait_for(teleop_ready, 60, "the VR teleop to serve its WebSocket with the arm's pose")
+    wait_matched(out)  # else the "start" event can go out before the monitor hears the teleop node
     with urllib.request.urlopen(f"http://127.0.0.1:{port}/") as page:  # the WebXR page, same address
         assert page.headers["Content-Type"].startswith("text/html") and b"immersive-vr" in page.read()
     with connect(url) as ws:  # bad input gets a one-line error naming the problem

@@ -2,13 +2,15 @@
 
 For each message on ``topics``: receive time, header stamp (when the type has one), size and, for
 poses, the position; for strings, the text. After ``duration`` seconds (or on shutdown) it writes JSON
-to ``out`` and exits.
+to ``out`` and exits. Once each topic has a publisher it creates ``out``.matched: a test waits for that
+before sending what the monitor must not miss (the command topics keep nothing for late joiners).
 """
 
 from __future__ import annotations
 
 import json
 import time
+from pathlib import Path
 
 from rclpy.node import Node
 
@@ -26,10 +28,17 @@ class MonitorNode(Node):
         self.declare_parameter("out", "monitor.json")
         self.out = self.get_parameter("out").value
         self.seen: dict[str, list] = {}
+        self.listening = []
         for topic in self.get_parameter("topics").value:
             self.seen[topic] = []
-            raw_subscription(self, topic, lambda data, topic=topic: self._on_message(topic, data))
+            self.listening.append(raw_subscription(self, topic, lambda data, topic=topic: self._on_message(topic, data)))
         self.create_timer(self.get_parameter("duration").value, self._finish)
+        self.match_timer = self.create_timer(0.1, self._check_matched)
+
+    def _check_matched(self) -> None:
+        if all(subscription.get_publisher_count() for subscription in self.listening):
+            Path(f"{self.out}.matched").touch()
+            self.match_timer.cancel()
 
     def _on_message(self, topic: str, data: bytes) -> None:
         received = time.time_ns()
