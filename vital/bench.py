@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 import time
 
@@ -91,8 +92,6 @@ def bench_workspace(low=None, high=None, task: str = "cube_stack", settle_steps:
     ``peak_to_peak_mm`` the largest swing along one axis (an oscillation, rather than an offset).
     With ``bags`` (a folder of episode bags) it adds the box the demonstrations' goals span.
     """
-    import itertools
-
     box = {"workspace_low": tuple(low)} if low is not None else {}
     box |= {"workspace_high": tuple(high)} if high is not None else {}
     config = LabConfig(render=False, tactile=False, **box)
