@@ -60,8 +60,9 @@ class LabConfig:
     control_hz: int = 10
     max_steps: int = MAX_STEPS
     workspace_low: tuple[float, float, float] = (0.25, -0.35, 0.0)
-    # Within the Panda's reach with the gripper pointing down: at x = 0.70 m and z >= 0.40 m the
-    # arm is stretched near its singularity and the impedance law oscillates (tests/test_controller.py)
+    # Within the Panda's reach with the gripper pointing down: every corner settles within 1 mm
+    # (`vital bench workspace`); widened to (0.75, 0.35, 0.45) the far top corner is 322 mm off,
+    # the arm stretched near its singularity (docs/benchmarks.md)
     workspace_high: tuple[float, float, float] = (0.65, 0.35, 0.40)
     start_jitter: tuple[float, float, float] = (0.03, 0.03, 0.02)
     gains: ImpedanceGains = field(default_factory=ImpedanceGains)

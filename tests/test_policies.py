@@ -141,11 +141,16 @@ def test_planning_ahead_in_the_background_acts_as_in_the_foreground(episodes):
     with pytest.raises(ValueError, match="temporal ensembling .* cannot plan ahead"):
         build("act", "vision", episodes)[0].plan_ahead(2)
 
-# Diffusion Policy learns the denoising far more slowly than ACT its regression: after 200 steps its
-# sampled goals are still tens of cm off, after 2000 (about 3 minutes here) within 4 cm.
-@pytest.mark.parametrize("name, steps, threshold, tolerance", [("act", 100, 0.5, 0.04), ("diffusion", 2000, 0.08, 0.05)])
-def test_overfits_one_demonstration_and_follows_it_in_the_lab(name, steps, threshold, tolerance, small_bags, tmp_path):
-    """Loss (mean of the last 25 steps; ACT: L1 + 10 KL, DP: noise MSE) falls below the threshold,
+# Diffusion Policy learns the denoising far more slowly than ACT its regression: after 1000 steps its
+# sampled goals are still 7 cm off, after 2000 within 4 cm. Its inputs are shrunk to 16 x 24, which
+# learns as fast and halves the time (11 minutes on the slowest machine so far; docs/benchmarks.md);
+# validating every 50 steps halves the checkpoints written.
+@pytest.mark.parametrize("name, steps, threshold, tolerance, extra", [
+    ("act", 100, 0.5, 0.04, []),
+    ("diffusion", 2000, 0.08, 0.05, ["image_size=16x24", "tactile_size=16x24", "val_every=50"])])
+def test_overfits_one_demonstration_and_follows_it_in_the_lab(name, steps, threshold, tolerance, extra, small_bags,
+                                                              tmp_path):
+    """Loss (mean of the last val_every steps, 25 or 50; ACT: L1 + 10 KL, DP: noise MSE) falls below the threshold,
     and in the lab the first goals stay within ``tolerance`` m of the demonstrated ones and head
     the same way (a CI-sized training run learns the motion, not the millimetres; DP samples with
     its default DDPM sampler)."""
@@ -155,7 +160,7 @@ def test_overfits_one_demonstration_and_follows_it_in_the_lab(name, steps, thres
     (root / "usb_plug").mkdir(parents=True)
     (root / "usb_plug" / demo.name).symlink_to(demo)
     config = make_config(name, "cpu", "visuotactile", overrides=TINY[name] + [
-        f"steps={steps}", "val_every=25", "val_fraction=0", "lr=1e-3", "lr_backbone=1e-3", "batch_size=4"])
+        f"steps={steps}", "val_every=25", "val_fraction=0", "lr=1e-3", "lr_backbone=1e-3", "batch_size=4"] + extra)
     metrics = train(name, root, config, tmp_path / "policy.pt", cache_dir=tmp_path / "cache", progress=False,
                     log=lambda *a: None)
     assert metrics["train_loss"] < threshold, metrics

@@ -89,6 +89,11 @@ CLAIMS = {
 }
 
 
+def signed_percent(change: float) -> str:
+    """A relative change as "+12%" / "-8%" ("+0%", never "-0%", for a change that rounds to none)."""
+    return f"{round(100 * change):+d}%"
+
+
 def _fisher(a: int, n: int, b: int, m: int) -> float:
     """Two-sided p of Fisher's exact test: a of n against b of m."""
     return float(fisher_exact([[a, n - a], [b, m - b]]).pvalue)
@@ -129,7 +134,7 @@ def check(claim: Claim, results: dict[str, dict]) -> dict:
         p = float(mannwhitneyu(before, after, alternative="two-sided").pvalue)
         median_before, median_after = cells[0]["strain_median"], cells[1]["strain_median"]
         change = median_after / median_before - 1 if median_before > 0 else 0.0
-        return {"measured": f"{median_before:.3f} -> {median_after:.3f} px ({round(100 * change):+d}%)", "p": p,
+        return {"measured": f"{median_before:.3f} -> {median_after:.3f} px ({signed_percent(change)})", "p": p,
                 "verdict": _comparison(median_before - median_after, p)}
     raise ValueError(f"claim {claim.text!r}: unknown kind {claim.kind!r}")
 

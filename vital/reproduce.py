@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import bags as bagfiles
-from .claims import PAPER, PAPER_STRAIN_CHANGE, claims_table
+from .claims import PAPER, PAPER_STRAIN_CHANGE, claims_table, signed_percent
 from .evaluate import evaluate
 from .policies.base import MODALITIES
 
@@ -209,12 +209,12 @@ def report_table(task: str, results: dict[str, dict]) -> str:
             continue
         expected = paper.get((policy, modality))
         strains = [r["strain_median"] if r else None for r in (random, vital)]
-        change = (f"{round(100 * (strains[1] / strains[0] - 1)):+d}%" if None not in strains and strains[0] > 0 else "n/a")
+        change = (signed_percent(strains[1] / strains[0] - 1) if None not in strains and strains[0] > 0 else "n/a")
         paper_change = PAPER_STRAIN_CHANGE.get(task, {}).get((policy, modality))
         lines.append(f"| {policy} | {modality} | {_measured(random)} | {_measured(vital)} | "
                      f"{_percent(expected[0]) if expected else 'n/a'} | {_percent(expected[1]) if expected else 'n/a'} | "
                      + " | ".join("n/a" if s is None else f"{s:.3f}" for s in strains)
-                     + f" | {change} ({'n/a' if paper_change is None else f'{round(100 * paper_change):+d}%'}) |")
+                     + f" | {change} ({'n/a' if paper_change is None else signed_percent(paper_change)}) |")
     return "\n".join(lines)
 
 
