@@ -75,9 +75,14 @@ def test_checkpoint_round_trip_and_modality_check(name, episodes, tmp_path):
     assert torch.allclose(a, b)
     with pytest.raises(ValueError, match="visuotactile .* cannot run as vision"):
         load_policy(path, modality="vision")
-    with pytest.raises(ValueError, match="not a policy checkpoint"):
-        torch.save({"weights": {}}, tmp_path / "other.pt")
+    torch.save({"weights": {}}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="other.pt is not a `vital train` policy checkpoint"):
         load_policy(tmp_path / "other.pt")
+    (tmp_path / "cut.pt").write_bytes(path.read_bytes()[:4096])  # a copy cut short
+    with pytest.raises(ValueError, match="policy checkpoint .*cut.pt cannot be read"):
+        load_policy(tmp_path / "cut.pt")
+    with pytest.raises(ValueError, match="policy checkpoint .*missing.pt does not exist"):
+        load_policy(tmp_path / "missing.pt")
 
 
 def test_ensembling_weights_and_order_by_hand():

@@ -92,9 +92,12 @@ def test_pretraining_lowers_the_loss_and_writes_a_loadable_checkpoint(small_bags
     blob = load_encoders(out)  # torch.load(weights_only=True) inside
     assert blob["config"].steps == 12 and blob["stats"]["tactile"]["std"][0] > 0
     ResNet18().load_state_dict(blob["vision_encoder"])
-    with pytest.raises(ValueError, match="not an encoders file"):
-        torch.save({"something": torch.zeros(1)}, tmp_path / "other.pt")
+    torch.save({"something": torch.zeros(1)}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="other.pt is not a `vital pretrain` encoders file"):
         load_encoders(tmp_path / "other.pt")
+    (tmp_path / "notes.pt").write_text("not a torch file")
+    with pytest.raises(ValueError, match="encoders file .*notes.pt cannot be read"):
+        load_encoders(tmp_path / "notes.pt")
 
 
 def test_resume_continues_where_it_stopped(small_bags, tmp_path):

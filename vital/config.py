@@ -75,6 +75,23 @@ def resumable(config_json: str) -> dict:
     return {k: v for k, v in json.loads(config_json).items() if k not in RUN_FIELDS}
 
 
+def load_saved(path: Path, kind: str, what: str, command: str) -> dict:
+    """The dict that ``command`` saved at ``path`` with ``"kind": kind``; a one-line ValueError naming
+    the file if it is missing, unreadable or of another kind."""
+    import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{what} {path} does not exist")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # truncated, not a torch file, or holding objects weights_only refuses
+        raise ValueError(f"{what} {path} cannot be read: {type(err).__name__}") from None
+    if not isinstance(blob, dict) or blob.get("kind") != kind:
+        raise ValueError(f"{path} is not a `{command}` {what}")
+    return blob
+
+
 def load_resume_state(path: Path, config) -> dict | None:
     """The state an interrupted run saved at ``path`` (None if there is none); refuses a state saved
     under another configuration, since resuming it would silently mix two runs."""

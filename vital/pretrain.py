@@ -30,7 +30,7 @@ import torch.nn.functional as F
 from torch import nn
 from tqdm import tqdm
 
-from .config import from_json, load_resume_state, to_json, with_overrides
+from .config import from_json, load_resume_state, load_saved, to_json, with_overrides
 from .dataset import Episode, Preprocessing, load_episodes, normalisation_stats, sample_timesteps, split_episodes
 from .encoders import FEATURE_DIM, ResNet18, load_torchvision_weights
 from .features import CAMERA_NAMES, POSITION_DIM
@@ -240,12 +240,7 @@ def save_encoders(path: Path, model: VitalModel, config: PretrainConfig, stats: 
 
 def load_encoders(path: Path) -> dict:
     """{config, stats, metrics, vision_encoder, tactile_encoder, heads} of a ``vital pretrain`` file."""
-    try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise ValueError(f"encoders file {path} does not exist") from None
-    if not isinstance(blob, dict) or blob.get("kind") != "vital_encoders":
-        raise ValueError(f"{path} is not an encoders file written by `vital pretrain`")
+    blob = load_saved(path, "vital_encoders", "encoders file", "vital pretrain")
     return {**blob, "config": from_json(PretrainConfig, blob["config"]), "stats": json.loads(blob["stats"]),
             "metrics": json.loads(blob["metrics"])}
 

@@ -23,7 +23,7 @@ import torch
 from diffusers.optimization import get_constant_schedule_with_warmup, get_cosine_schedule_with_warmup
 from tqdm import tqdm
 
-from .config import from_json, load_resume_state, to_json, with_overrides
+from .config import from_json, load_resume_state, load_saved, to_json, with_overrides
 from .dataset import Episode, Preprocessing, load_episodes, normalisation_stats, split_episodes
 from .policies import PROFILES, Policy, policy_class
 from .pretrain import Distributed
@@ -102,12 +102,7 @@ def save_policy(path: Path, policy: Policy, metrics: dict) -> None:
 
 def load_policy(path: Path, modality: str | None = None) -> Policy:
     """A trained policy, ready for inference (`Policy.for_inference`). ``modality``, when given, must match the checkpoint's."""
-    try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise ValueError(f"policy file {path} does not exist") from None
-    if not isinstance(blob, dict) or blob.get("kind") != "vital_policy":
-        raise ValueError(f"{path} is not a policy checkpoint written by `vital train`")
+    blob = load_saved(path, "vital_policy", "policy checkpoint", "vital train")
     cls = policy_class(blob["policy"])
     config = from_json(cls.config_class, blob["config"])
     if modality is not None and modality != config.modality:
