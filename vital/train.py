@@ -135,7 +135,7 @@ def setup(policy_name: str, bags: Path, config, cache_dir: Path | None = None):
     policy = policy_class(policy_name)(config, policy_stats(train_eps, config.horizon, config.seed))
     if config.encoders:
         policy.load_pretrained(config.encoders)
-    # fused: on a CPU, AdamW's default loop over tensors takes about as long as the backward pass
+    # fused: on a CPU, AdamW's default loop over tensors takes nearly as long as the backward pass
     optimiser = torch.optim.AdamW(policy.optim_groups(), weight_decay=config.weight_decay, fused=True)
     return policy, optimiser, train_eps, val_eps
 
