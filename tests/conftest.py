@@ -5,9 +5,11 @@ import subprocess
 
 import pytest
 
+import vital
+
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as vital/__init__.py, before a test imports torch
+vital.train_alone()  # the tests' own training has the machine to itself; the processes they start wait passively
 
 # every test run talks DDS on its own domain, so parallel runs (and other users) never cross-talk
 os.environ["ROS_DOMAIN_ID"] = str(1 + os.getpid() % 100)

@@ -6,8 +6,19 @@ process off its core and every call becomes several times slower (a ResNet-18 ov
 images next to one busy process, timed by a throw-away script: p50 25-290 ms spinning, 13 ms
 passive; docs/benchmarks.md).
 Waiting passively is set here, before anything imports torch, unless the environment says otherwise.
+Training has the machine to itself, and there the short spins pay: see `train_alone`.
 """
 
 import os
 
+_WAIT_POLICY_GIVEN = "OMP_WAIT_POLICY" in os.environ
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+
+def train_alone() -> None:
+    """OpenMP's default waits (spin briefly, then sleep) for this process, unless the environment chose
+    a policy: a Diffusion Policy training step waiting passively took 1.6-1.8x as long
+    (docs/benchmarks.md). For commands that train with the machine to themselves, before torch is
+    imported. The processes they start that import vital (evaluation workers, nodes) wait passively."""
+    if not _WAIT_POLICY_GIVEN:
+        os.environ.pop("OMP_WAIT_POLICY", None)

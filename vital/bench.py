@@ -313,7 +313,8 @@ def bench_train(bags, policy_name: str, profile: str, modality: str = "visuotact
             "samples_per_second": 1000 * config.batch_size / total, "stages_ms": ms,
             "stages_share": {k: v / total for k, v in ms.items()},
             "parameters": sum(p.numel() for p in policy.parameters()),
-            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+            "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "default")}
 
 
 def _union_length(spans: list[list[float]]) -> float:
@@ -412,5 +413,5 @@ def bench_policy(path, steps: int = 60, threads: int = 1, task: str = "usb_plug"
         stop.set()
         load.join(30)
     return {"policy": policy.name, "modality": cfg.modality, "threads": threads, "steps": steps,
-            "plan_ahead": plan_ahead, "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", ""), **beside,
+            "plan_ahead": plan_ahead, "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "default"), **beside,
             "alone": alone, "beside_lab": beside}

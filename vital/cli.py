@@ -9,6 +9,8 @@ import os
 import sys
 from pathlib import Path
 
+from . import train_alone
+
 
 def _print_json(obj: dict) -> None:
     print(json.dumps(obj, indent=2))
@@ -152,7 +154,8 @@ def _cmd_bench_train(args: argparse.Namespace) -> int:
     else:
         stages = ", ".join(f"{k} {v:.0f} ms" for k, v in result["stages_ms"].items())
         print(f"{args.policy} {args.profile}: {result['ms_per_step']:.0f} ms per step ({stages}); "
-              f"{result['samples_per_second']:.1f} samples/s, peak RSS {result['peak_rss_mb']:.0f} MB")
+              f"{result['samples_per_second']:.1f} samples/s, peak RSS {result['peak_rss_mb']:.0f} MB; "
+              f"OpenMP waits {result['omp_wait_policy']}")
     return 0
 
 
@@ -225,7 +228,7 @@ def _add_learning_commands(sub, bench_sub) -> None:
     pre.add_argument("--init-weights", help="torchvision resnet18 state dict to initialise both encoders")
     pre.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any profile value (repeatable)")
     pre.add_argument("--cache", help="episode cache folder (default: $VITAL_CACHE or ~/.cache/vital)")
-    pre.set_defaults(func=_cmd_pretrain)
+    pre.set_defaults(func=_cmd_pretrain, trains=True)
 
     tsne = sub.add_parser("tsne", help="t-SNE of a validation demo's latents before and after pretraining")
     tsne.add_argument("--bags", required=True)
@@ -246,7 +249,7 @@ def _add_learning_commands(sub, bench_sub) -> None:
     tr.add_argument("--steps", type=int)
     tr.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any profile value (repeatable)")
     tr.add_argument("--cache")
-    tr.set_defaults(func=_cmd_train)
+    tr.set_defaults(func=_cmd_train, trains=True)
 
     ev = sub.add_parser("eval", help="success rate of a trained policy in the lab (the paper's protocol)")
     ev.add_argument("--policy", required=True)
@@ -286,7 +289,7 @@ def _add_learning_commands(sub, bench_sub) -> None:
     rep.add_argument("--no-video", action="store_true", help="do not film the first trial of each cell")
     rep.add_argument("--report-only", action="store_true", help="rewrite the report from the finished cells; run nothing")
     rep.add_argument("--cache")
-    rep.set_defaults(func=_cmd_reproduce)
+    rep.set_defaults(func=_cmd_reproduce, trains=True)
 
     pol = bench_sub.add_parser("policy", help="inference latency per control step of a trained policy")
     pol.add_argument("--policy", required=True, help="policy checkpoint")
@@ -307,7 +310,7 @@ def _add_learning_commands(sub, bench_sub) -> None:
     btr.add_argument("--set", action="append", metavar="KEY=VALUE")
     btr.add_argument("--cache")
     btr.add_argument("--json", action="store_true")
-    btr.set_defaults(func=_cmd_bench_train)
+    btr.set_defaults(func=_cmd_bench_train, trains=True)
 
     bench = bench_sub.add_parser("pretrain", help="pretraining images/s, peak memory, dataloader samples/s")
     bench.add_argument("--bags", required=True)
@@ -315,7 +318,7 @@ def _add_learning_commands(sub, bench_sub) -> None:
     bench.add_argument("--steps", type=int, default=10)
     bench.add_argument("--set", action="append", metavar="KEY=VALUE")
     bench.add_argument("--cache")
-    bench.set_defaults(func=_cmd_bench_pretrain)
+    bench.set_defaults(func=_cmd_bench_pretrain, trains=True)
 
 
 def _task_names() -> list[str]:
@@ -437,7 +440,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--scripted-only", action="store_true", help="only the scripted episodes, no learning")
     demo.add_argument("--episodes", type=int, default=10, help="demos collected for the end-to-end run")
     demo.add_argument("--trials", type=int, default=4, help="evaluation trials of the end-to-end run")
-    demo.set_defaults(func=_cmd_demo)
+    demo.set_defaults(func=_cmd_demo, trains=True)
 
     figure = sub.add_parser("figure", help="figures from the simulated lab")
     figure_sub = figure.add_subparsers(dest="figure", required=True)
@@ -484,6 +487,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if getattr(args, "trains", False):
+        train_alone()
     try:
         return args.func(args)
     except ValueError as error:
