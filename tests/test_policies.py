@@ -1,6 +1,7 @@
 """ACT and Diffusion Policy: shapes, a training step, checkpoints, ensembling, the noise schedule,
 overfitting real demonstrations and rolling out in the lab."""
 
+import json
 import math
 import os
 import re
@@ -230,6 +231,22 @@ def test_training_step_profile_accounts_for_every_stage(name, small_bags, tmp_pa
         assert result["peak_rss_mb"] > 100
     assert trained["stages_ms"]["encoders_forward"] > 0 and trained["stages_ms"]["encoders_backward"] > 0
     assert frozen["stages_ms"]["encoders_forward"] > 0 and frozen["stages_ms"]["encoders_backward"] == 0
+
+
+def test_training_commands_keep_openmp_default_waits_unless_told(small_bags, tmp_path):
+    """Training alone spins briefly between parallel regions (vital.train_alone); an OMP_WAIT_POLICY
+    from the environment wins; other vital processes (nodes, evaluation workers) wait passively."""
+    def run(*args, policy=None):
+        env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+        env.update({"OMP_WAIT_POLICY": policy} if policy else {})
+        return subprocess.run([sys.executable, *args], env=env, check=True, capture_output=True, text=True,
+                              timeout=600).stdout
+
+    bench = ["-m", "vital", "bench", "train", "act", "--bags", str(small_bags), "--steps", "1", "--json",
+             "--cache", str(tmp_path / "cache"), *(arg for s in TINY["act"] for arg in ("--set", s))]
+    assert json.loads(run(*bench))["omp_wait_policy"] == "default"
+    assert json.loads(run(*bench, policy="PASSIVE"))["omp_wait_policy"] == "PASSIVE"
+    assert run("-c", "import os, vital; print(os.environ['OMP_WAIT_POLICY'])").strip() == "PASSIVE"
 
 
 @pytest.mark.parametrize("name", list(POLICIES))
