@@ -148,8 +148,8 @@ def test_planning_ahead_in_the_background_acts_as_in_the_foreground(episodes):
         build("act", "vision", episodes)[0].plan_ahead(2)
 
 # Diffusion Policy learns the denoising far more slowly than ACT its regression: after 1000 steps its
-# sampled goals are still 7 cm off, after 2000 within 4.1 cm. Its inputs are 16 x 24 (a step costs
-# about 70% of one at 32 x 48), and it validates (so writes checkpoints) every 50 steps, not 25.
+# sampled goals are still 7 cm off, after 2000 within 4.1 cm. To keep it short its inputs are 16 x 24,
+# and it validates (so writes checkpoints) every 50 steps, not 25.
 @pytest.mark.parametrize("name, steps, threshold, tolerance, extra", [
     ("act", 100, 0.5, 0.04, []),
     ("diffusion", 2000, 0.08, 0.05, ["image_size=16x24", "tactile_size=16x24", "val_every=50"])])
