@@ -148,14 +148,15 @@ def test_planning_ahead_in_the_background_acts_as_in_the_foreground(episodes):
         build("act", "vision", episodes)[0].plan_ahead(2)
 
 # Diffusion Policy learns the denoising far more slowly than ACT its regression: after 1000 steps its
-# sampled goals are still 7 cm off, after 2000 within 4.1 cm. To keep it short its inputs are 16 x 24,
-# and it validates (so writes checkpoints) every 50 steps, not 25.
+# sampled goals are still 7 cm off, after 2000 within 4.1 cm (with the wrist camera alone, 11 cm). To
+# keep it short its inputs are 16 x 24, and it validates (so writes its checkpoints, weights and
+# optimiser state) every 200 steps, not 25.
 @pytest.mark.parametrize("name, steps, threshold, tolerance, extra", [
     ("act", 100, 0.5, 0.04, []),
-    ("diffusion", 2000, 0.08, 0.05, ["image_size=16x24", "tactile_size=16x24", "val_every=50"])])
+    ("diffusion", 2000, 0.08, 0.05, ["image_size=16x24", "tactile_size=16x24", "val_every=200"])])
 def test_overfits_one_demonstration_and_follows_it_in_the_lab(name, steps, threshold, tolerance, extra, small_bags,
                                                               tmp_path):
-    """Loss (mean of the last val_every steps, 25 or 50; ACT: L1 + 10 KL, DP: noise MSE) falls below the threshold,
+    """Loss (mean of the last val_every steps, 25 or 200; ACT: L1 + 10 KL, DP: noise MSE) falls below the threshold,
     and in the lab the first goals stay within ``tolerance`` m of the demonstrated ones and head
     the same way (a CI-sized training run learns the motion, not the millimetres; DP samples with
     its default DDPM sampler)."""
