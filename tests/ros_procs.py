@@ -25,19 +25,21 @@ def kill_leftovers() -> None:
             proc.communicate()
 
 
-def node(module, *params, **kwargs):
-    """``python -m vital_nodes.<module> --ros-args -p ...``."""
+def node(module, *params, name=None, **kwargs):
+    """``python -m vital_nodes.<module> --ros-args -p ... [-r __node:=name]``."""
     args = [sys.executable, "-m", f"vital_nodes.{module}", "--ros-args"]
     for p in params:
         args += ["-p", p]
+    if name:
+        args += ["-r", f"__node:={name}"]
     return start(args, **kwargs)
 
 
-def monitor(tmp_path, topics, duration):
+def monitor(tmp_path, topics, duration, name=None):
     """A monitor_node writing what it received on ``topics`` to the returned JSON path."""
     out = tmp_path / f"monitor_{time.monotonic_ns()}.json"
     quoted = ",".join(f"'{x}'" for x in topics)
-    proc = node("monitor_node", f"topics:=[{quoted}]", f"duration:={float(duration)}", f"out:={out}")
+    proc = node("monitor_node", f"topics:=[{quoted}]", f"duration:={float(duration)}", f"out:={out}", name=name)
     return proc, out
 
 

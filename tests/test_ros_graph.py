@@ -12,6 +12,7 @@ import pytest
 import yaml
 from mcap_ros2.reader import read_ros2_messages
 
+from sim_bridge.cameras import CAMERA_NAMES
 from sim_bridge.tasks.stacking import CubeStack
 from vital import bags
 from vital import lab_messages as lm
@@ -49,6 +50,12 @@ def test_recorded_bag_opens_with_both_readers(recorded):
     assert seconds > 3
     for topic, count in counts.items():  # ~10 Hz on every topic
         assert abs(count - 10 * seconds) <= 0.15 * 10 * seconds + 2, (topic, count, seconds)
+    # the sim waited for the whole graph: each sensor has the frame of the first state recorded
+    first_stamps = {}
+    sensors = [t.TACTILE_STRAIN, *map(t.camera_compressed, CAMERA_NAMES)]
+    for topic, _, message in bags.read_messages(recorded, [t.JOINT_STATES, *sensors]):
+        first_stamps.setdefault(topic, msg.stamp_ns(message.header))
+    assert all(stamp <= first_stamps[t.JOINT_STATES] for stamp in first_stamps.values()), first_stamps
 
     shapes = {}
     for topic, _, message in bags.read_messages(recorded, [t.TACTILE_STRAIN, t.camera_compressed("front")]):
@@ -102,6 +109,19 @@ def test_bad_goals_are_rejected_or_clamped_and_the_sim_runs_on(tmp_path):
     assert len(poses) > 30 and all(np.all(np.isfinite(p["position"])) for p in poses)
 
 
+def test_the_sim_holds_its_first_state_until_the_nodes_it_waits_for_subscribe(tmp_path):
+    sim = node("sim_node", "task:=usb_plug", "wait_for_nodes:=['late_monitor']")
+    early, early_out = monitor(tmp_path, [t.GROUND_TRUTH], duration=4)
+    assert early.wait(30) == 0
+    late, late_out = monitor(tmp_path, [t.GROUND_TRUTH], duration=3, name="late_monitor")
+    assert late.wait(30) == 0
+    log = stop(sim)[0]
+    assert json.loads(early_out.read_text())[t.GROUND_TRUTH] == []  # subscribed, but not the node waited for
+    steps = [json.loads(m["text"])["step"] for m in json.loads(late_out.read_text())[t.GROUND_TRUTH]]
+    assert steps[:3] == [0, 1, 2]
+    assert "waiting for late_monitor to subscribe" in log
+
+
 def test_unknown_task_fails_at_start_up_naming_the_valid_ones():
     sim = node("sim_node", "task:=nope")
     log = sim.communicate(timeout=30)[0]
@@ -140,8 +160,7 @@ def test_scripted_episode_through_dds_reaches_success_in_lockstep(tmp_path):
     recorder = node("recorder_node", f"out:={tmp_path}", "task:=cube_stack", "episodes:=1", "use_sim_time:=true",
                     topics_param(STATE_AND_GOALS))
     teleop = node("teleop_node")
-    time.sleep(2.0)  # both listening before the sim's first state
-    sim = node("sim_node", "task:=cube_stack", "real_time:=false")
+    sim = node("sim_node", "task:=cube_stack", "real_time:=false", "wait_for_nodes:=['recorder_node','teleop_node']")
     episode = tmp_path / "cube_stack" / "episode_0000"
     wait_for(lambda: bags.is_finished(episode), 90, "the recorder to finish the episode")
     sim_log = stop(sim, teleop, recorder)[0]

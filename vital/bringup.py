@@ -85,6 +85,10 @@ def node_specs(cfg: BringupConfig) -> dict[str, NodeSpec]:
     if cfg.record:
         specs["recorder"] = NodeSpec("recorder_node", "recorder_node",
                                      {"out": cfg.out, "operator": cfg.operator, "episodes": cfg.episodes, **episode})
+    # the sim holds its first state until the nodes that would lose its start have subscribed (a
+    # keyboard operator presses start when ready, and under ros2 launch runs in a terminal of its own)
+    specs["sim"].params["wait_for_nodes"] = [spec.name for key, spec in specs.items()
+                                             if key != "sim" and not (key == "teleop" and cfg.operator == "keyboard")]
     return specs
 
 

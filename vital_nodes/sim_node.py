@@ -11,8 +11,11 @@ steps in lockstep with its commander, as fast as the commander answers, and publ
 (+100 ms a step) for use_sim_time: each published state waits for one goal (pose and width; queued
 in order, so a replayed goal stream re-executes step for step) or for ``goal_timeout`` seconds, then
 the sim steps, holding the last goal if none came; after an episode's last state that goal starts
-the next episode (auto_reset). /sim/reset (std_srvs/Trigger) restarts the episode named by the task,
-seed and pad parameters, which can be set at run time (ros2 param set, or a SetParameters call).
+the next episode (auto_reset). ``wait_for_nodes`` (bringup: the rest of its graph) holds the first
+state until each named node has subscribed to one of the sim's topics, so that no camera, GelSight
+or recorder that starts late misses the start of the first episode. /sim/reset (std_srvs/Trigger)
+restarts the episode named by the task, seed and pad parameters, which can be set at run time (ros2
+param set, or a SetParameters call).
 """
 
 from __future__ import annotations
@@ -74,6 +77,7 @@ class SimNode(Node):
         self.declare_parameter("real_time", True)
         self.declare_parameter("goal_timeout", 1.0)
         self.declare_parameter("auto_reset", False)
+        self.declare_parameter("wait_for_nodes", [""])
         p = lambda name: self.get_parameter(name).value  # noqa: E731
         self.config = SimConfig(p("task"), p("seed"), p("pad"), p("real_time"), p("goal_timeout"), p("auto_reset"))
         self.add_on_set_parameters_callback(self._check_parameters)
@@ -89,6 +93,7 @@ class SimNode(Node):
         raw_subscription(self, t.GOAL_WIDTH, self._on_goal_width)
         self.create_service(Trigger, t.RESET_SERVICE, self._on_reset)
         self.sim_ns = 0
+        self.waiting_for = {name for name in p("wait_for_nodes") if name}
         self._reset()
         # lockstep steps when a goal completes (in the width callback) and checks the timeout here
         self.create_timer(0.1 if self.config.real_time else min(0.05, self.config.goal_timeout), self._tick)
@@ -118,11 +123,13 @@ class SimNode(Node):
         self._step_if_lockstep_goal()
 
     def _step_if_lockstep_goal(self) -> None:
-        if not self.config.real_time and self.poses and self.widths:
+        if not self.config.real_time and not self.waiting_for and self.poses and self.widths:
             self._step()
 
     def _tick(self) -> None:
-        if self.config.real_time or time.monotonic() - self.published_at >= self.config.goal_timeout:
+        if self.waiting_for:
+            self._publish_once_subscribed()
+        elif self.config.real_time or time.monotonic() - self.published_at >= self.config.goal_timeout:
             self._step()
 
     def _on_reset(self, request, response):
@@ -138,7 +145,18 @@ class SimNode(Node):
         self.widths.clear()
         self.info = {"step": 0, "success": False, "unrecoverable": False, "done": False, "reason": ""}
         self.outcome: dict | None = None  # the step's info that ended the task, success or not
-        self._publish()
+        if not self.waiting_for:
+            self._publish()
+
+    def _publish_once_subscribed(self) -> None:
+        subscribed = {info.node_name for topic in self.out for info in self.get_subscriptions_info_by_topic(topic)}
+        self.waiting_for -= subscribed
+        if self.waiting_for:
+            self.get_logger().info(f"waiting for {', '.join(sorted(self.waiting_for))} to subscribe",
+                                   throttle_duration_sec=5.0)
+        else:
+            self.get_logger().info("all nodes waited for have subscribed: starting")
+            self._publish()
 
     def _step(self) -> None:
         goal = self.goal.copy()
