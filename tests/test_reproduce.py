@@ -53,6 +53,11 @@ def test_tiny_grid_end_to_end_then_resumes(small_bags, tmp_path):
     assert "| diffusion | vision |" not in report  # only cells that ran are reported
     assert "trials that reached: lifted" in report
 
+    # the finished encoders as another machine would have timed them: the same encoders (checked below)
+    metrics_path = runs / "metrics.json"
+    metrics = json.loads(metrics_path.read_text())
+    metrics_path.write_text(json.dumps({**metrics, "images_per_second": metrics["images_per_second"] / 2}))
+
     # On another machine (no runs folder) the finished grid is skipped from the record alone:
     # no demos are looked at, nothing is pretrained or trained.
     stamps = {p.name: p.stat().st_mtime_ns for p in runs.iterdir() if p.is_file()}
@@ -68,6 +73,7 @@ def test_tiny_grid_end_to_end_then_resumes(small_bags, tmp_path):
                      log=lines.append, **kwargs)
     assert sum("evaluated already" in line for line in lines) == len(grid)
     assert any("(finished)" in line for line in lines)  # pretraining is not rerun
+    assert not any("warning" in line for line in lines), lines
     assert {name: more[name] for name in results} == results and more["act_tactile_vital"]["trials"] == 2
     assert {p.name: p.stat().st_mtime_ns for p in runs.iterdir() if p.name in stamps} == stamps
 

@@ -106,10 +106,11 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
         encoders, pretraining = runs / "encoders.pt", None
         if any(cell.init == "vital" for cell in todo):
             pretraining = _pretrained(folder, profile, pretrain_overrides, encoders, cache_dir, log)
-            if store["pretraining"] and store["pretraining"] != pretraining:
-                log(f"warning: these encoders (retrieval top-1 {pretraining['retrieval_top1_after']:.3f}) differ from "
-                    f"the ones of the cells already in {store_path} "
-                    f"({store['pretraining']['retrieval_top1_after']:.3f}); each cell's record names its own")
+            if store["pretraining"] and _outcome(store["pretraining"]) != _outcome(pretraining):
+                log(f"warning: these encoders (retrieval top-1 {pretraining['retrieval_top1_after']:.4f}, val loss "
+                    f"{pretraining['val_loss_after']:.4f}) differ from the ones of the cells already in {store_path} "
+                    f"({store['pretraining']['retrieval_top1_after']:.4f}, {store['pretraining']['val_loss_after']:.4f});"
+                    f" each cell's record names its own")
         for cell in todo:
             checkpoint = runs / f"{cell.name}.pt"
             config = train_config(cell.policy, profile, cell.modality, encoders if cell.init == "vital" else None,
@@ -139,6 +140,11 @@ def _pretrained(folder: Path, profile: str, overrides: list[str] | None, encoder
     else:
         metrics = pretrain(folder, config, encoders, cache_dir=cache_dir, log=log)
     return {k: v for k, v in metrics.items() if isinstance(v, (int, float, str))}
+
+
+def _outcome(pretraining: dict) -> dict:
+    """What pretraining gave, without its throughput, which is the machine's."""
+    return {k: v for k, v in pretraining.items() if k != "images_per_second"}
 
 
 def load_store(path: Path) -> dict:
