@@ -96,7 +96,8 @@ def test_installed_nodes_come_up_and_stop_cleanly(install, tmp_path):
         "gelsight": ros2_run(install, "gelsight_node", *common),
     }
     listeners = ",".join(f"'{name}_node'" for name in procs)  # the sim's first state waits for them
-    procs["sim"] = ros2_run(install, "sim_node", *common, "-p", "task:=cube_stack", "-p", f"wait_for_nodes:=[{listeners}]")
+    procs["sim"] = ros2_run(install, "sim_node", *common, "-p", "task:=cube_stack",
+                            "-p", f"wait_for_nodes:=[{listeners}]")
     episode = tmp_path / "cube_stack" / "episode_0000"
     wait_for(lambda: bags.salvageable(episode) > 0 if episode.is_dir() else False, 60,
              "the installed recorder to record what the installed sim and teleop publish")

@@ -106,11 +106,12 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
         encoders, pretraining = runs / "encoders.pt", None
         if any(cell.init == "vital" for cell in todo):
             pretraining = _pretrained(folder, profile, pretrain_overrides, encoders, cache_dir, log)
-            if store["pretraining"] and _outcome(store["pretraining"]) != _outcome(pretraining):
+            stored = store["pretraining"]
+            if stored and _outcome(stored) != _outcome(pretraining):
                 log(f"warning: these encoders (retrieval top-1 {pretraining['retrieval_top1_after']:.4f}, val loss "
                     f"{pretraining['val_loss_after']:.4f}) differ from the ones of the cells already in {store_path} "
-                    f"({store['pretraining']['retrieval_top1_after']:.4f}, {store['pretraining']['val_loss_after']:.4f});"
-                    f" each cell's record names its own")
+                    f"({stored['retrieval_top1_after']:.4f}, {stored['val_loss_after']:.4f}); each cell's record "
+                    f"names its own")
         for cell in todo:
             checkpoint = runs / f"{cell.name}.pt"
             config = train_config(cell.policy, profile, cell.modality, encoders if cell.init == "vital" else None,
