@@ -26,11 +26,14 @@ def test_tiny_grid_end_to_end_then_resumes(small_bags, tmp_path):
     runs, docs = tmp_path / "runs", tmp_path / "docs"
     kwargs = dict(bags=small_bags, docs=docs, episodes=3, trials=2, max_steps=4, workers=1,
                   pretrain_overrides=TINY_PRETRAIN, train_overrides=TINY_TRAIN, cache_dir=tmp_path / "cache",
-                  command="vital reproduce --task usb_plug (tiny test grid)")
+                  command="vital reproduce --task usb_plug (tiny test grid)", eval_every=3, eval_trials=1)
     lines = []
     results = reproduce("usb_plug", "cpu", runs=runs, grid=grid, log=lines.append, **kwargs)
 
     assert set(results) == {c.name for c in grid}
+    for result in results.values():  # one rollout check at the last step chose each cell's checkpoint
+        assert [point["step"] for point in result["curve"]] == [3] and result["curve"][0]["trials"] == 1
+        assert result["curve_protocol"]["first_seed"] == 5000 and result["train"]["best_step"] == 3
     stored = load_results(docs, "usb_plug", "cpu")  # the committed record the grid resumes from
     assert stored == results
     pretraining = json.loads((docs / "usb_plug_cpu.json").read_text())["pretraining"]

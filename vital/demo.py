@@ -77,6 +77,7 @@ def end_to_end(out: Path, episodes: int = 10, trials: int = 4) -> dict:
     results = reproduce("usb_plug", "cpu", bags=out / "bags", runs=out / "grid", docs=out, episodes=episodes,
                         trials=trials, grid=[Cell("act", "visuotactile", "vital")],
                         pretrain_overrides=DEMO_PRETRAIN, train_overrides=DEMO_TRAIN,
+                        eval_every=0,  # no rollout checks: they would double the demo's time
                         command=f"vital demo --out {out}  (end to end: {episodes} demos, {trials} trials)")
     print(report_table("usb_plug", results))
     print(f"report: {out / 'usb_plug_cpu.md'}")

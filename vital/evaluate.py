@@ -98,11 +98,13 @@ class TrialVideo:
 
 
 def run_trial(policy_path: str, task: str, seed: int, noise: float = 0.0025, pad: str = "test",
-              max_steps: int = 300, video: str | None = None, plan_ahead: int = 0, on_step=None) -> Trial:
+              max_steps: int = 300, video: str | None = None, plan_ahead: int = 0, on_step=None,
+              device: str = "cpu") -> Trial:
     """One seeded rollout of the policy in a fresh lab; with ``video`` (a path) also its MP4. With
     ``plan_ahead`` (ticks) queued chunks are planned ahead as policy_node does (`ChunkQueue`); the
     lab waits for each step, so planning in the foreground gives the node's goals. ``on_step(lab,
-    goal, info)``, if given, is called after each step (analyses that look inside a rollout)."""
+    goal, info)``, if given, is called after each step (analyses that look inside a rollout).
+    ``device``: where the policy runs (auto|cpu|cuda|cuda:N)."""
     import torch
 
     from sim_bridge import Lab, LabConfig
@@ -111,7 +113,7 @@ def run_trial(policy_path: str, task: str, seed: int, noise: float = 0.0025, pad
     from .train import load_policy
 
     torch.set_num_threads(1)
-    policy = load_policy(policy_path)
+    policy = load_policy(policy_path, device=device)
     if plan_ahead:
         policy.plan_ahead(plan_ahead, background=False)
     cfg = policy.config
@@ -155,7 +157,8 @@ def summarize(trials: list[Trial]) -> dict:
 
 
 def _trial(args) -> Trial:
-    return run_trial(*args)
+    *positional, device = args
+    return run_trial(*positional, device=device)
 
 
 def video_paths(video_dir: Path | None, video_seeds, task: str, seeds: range) -> dict[int, str]:
@@ -174,23 +177,27 @@ def video_paths(video_dir: Path | None, video_seeds, task: str, seeds: range) ->
 
 def evaluate(policy_path: Path, task: str, trials: int = 20, noise: float = 0.0025, pad: str = "test",
              first_seed: int = 1000, workers: int = 2, max_steps: int = 300, video_dir: Path | None = None,
-             video_seeds=None, plan_ahead: int = 0) -> dict:
+             video_seeds=None, plan_ahead: int = 0, device: str = "cpu") -> dict:
     """``trials`` rollouts with seeds first_seed, first_seed + 1, ... (distinct from the demos'
     seeds by default), in ``workers`` processes. With ``video_dir``, the trials whose seeds are in
     ``video_seeds`` (default: the first trial's) are also filmed there as <task>_seed<seed>.mp4.
-    ``plan_ahead``: see `run_trial`."""
+    ``plan_ahead``, ``device``: see `run_trial`."""
+    from .device import resolve_device
     from .train import load_policy
 
-    policy = load_policy(policy_path)  # a clear error before any worker starts
+    device = str(resolve_device(device))  # a clear error before any worker starts, as for the checkpoint
+    policy = load_policy(policy_path)
     if plan_ahead:
         policy.plan_ahead(plan_ahead, background=False)
     seeds = range(first_seed, first_seed + trials)
     videos = video_paths(video_dir, video_seeds, task, seeds)
-    jobs = [(str(policy_path), task, seed, noise, pad, max_steps, videos.get(seed), plan_ahead) for seed in seeds]
+    jobs = [(str(policy_path), task, seed, noise, pad, max_steps, videos.get(seed), plan_ahead, None, device)
+            for seed in seeds]
     if workers > 1:
         with multiprocessing.get_context("spawn").Pool(workers) as pool:
             results = pool.map(_trial, jobs)
     else:
         results = [_trial(job) for job in jobs]
     return {"policy": str(policy_path), "kind": policy.name, "modality": policy.config.modality, "task": task,
-            "noise": noise, "pad": pad, "first_seed": first_seed, "plan_ahead": plan_ahead, **summarize(results)}
+            "noise": noise, "pad": pad, "first_seed": first_seed, "plan_ahead": plan_ahead, "device": device,
+            **summarize(results)}

@@ -12,14 +12,14 @@ Negatives therefore come only from the same demonstration.
 
 writes the encoders (and, for analysis only, the heads) with config and normalisation statistics to
 ``--out``, ``metrics.json`` beside it, and a resumable training state to ``<out>.resume.pt``.
-Runs under ``torchrun`` with DDP (gloo on CPU, nccl on GPUs) unchanged: each process takes its
-share of every step's demonstrations.
+Runs on ``--device`` (CUDA with bf16 / fp16 autocast, the CPU in fp32) and under ``torchrun`` with
+DDP (gloo on CPU, nccl with one GPU per rank) unchanged: each process takes its share of every
+step's demonstrations. Batches come from a DataLoader (`vital.loader`).
 """
 
 from __future__ import annotations
 
 import json
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,9 +31,11 @@ from torch import nn
 from tqdm import tqdm
 
 from .config import from_json, load_resume_state, load_saved, to_json, with_overrides
+from .device import Distributed, autocast, cpu_state_dict, grad_scaler, to_device
 from .dataset import Episode, Preprocessing, load_episodes, normalisation_stats, sample_timesteps, split_episodes
 from .encoders import FEATURE_DIM, ResNet18, load_torchvision_weights
 from .features import CAMERA_NAMES, POSITION_DIM
+from .loader import step_loader
 from .policies.base import Normalisation
 
 
@@ -209,14 +211,16 @@ def validation_picks(config: PretrainConfig, episodes: list[Episode]) -> list[tu
 
 @torch.no_grad()
 def evaluate(model: VitalModel, config: PretrainConfig, episodes: list[Episode], picks, norm: Normaliser,
-             chunk: int = 4) -> dict:
+             chunk: int = 4, device: torch.device = torch.device("cpu")) -> dict:
     """Validation loss and tactile->camera retrieval top-1 over fixed timestep sets."""
     was_training = model.training
     model.eval()
     losses, hits = [], []
     for k in range(0, len(picks), chunk):
         images, tactile, position = gather(episodes, picks[k:k + chunk], norm)
-        vision, touch = model(images, tactile, position)
+        with autocast(device):
+            vision, touch = model(images.to(device), tactile.to(device), position.to(device))
+        vision, touch = vision.float(), touch.float()
         losses.append(contrastive_loss(vision, touch, config.temperature).item() * len(images))
         hits.append(retrieval_top1(vision, touch) * len(images))
     model.train(was_training)
@@ -232,9 +236,9 @@ def save_encoders(path: Path, model: VitalModel, config: PretrainConfig, stats: 
         "config": to_json(config),
         "stats": json.dumps(stats),
         "metrics": json.dumps(metrics),
-        "vision_encoder": model.vision_encoder.state_dict(),
-        "tactile_encoder": model.tactile_encoder.state_dict(),
-        "heads": {"vision": model.vision_head.state_dict(), "tactile": model.tactile_head.state_dict()},
+        "vision_encoder": cpu_state_dict(model.vision_encoder),
+        "tactile_encoder": cpu_state_dict(model.tactile_encoder),
+        "heads": {"vision": cpu_state_dict(model.vision_head), "tactile": cpu_state_dict(model.tactile_head)},
     }, path)
 
 
@@ -257,55 +261,30 @@ def build_model(config: PretrainConfig) -> VitalModel:
 # --- training ------------------------------------------------------------------------------------
 
 
-@dataclass
-class Distributed:
-    rank: int = 0
-    world: int = 1
-    active: bool = False
-
-    @classmethod
-    def start_run(cls, config, divided: str, out: Path) -> Distributed:
-        """How every training run starts: DDP from the environment, config field ``divided``
-        checked to split evenly among its processes, torch threads set, the output folder made."""
-        dist = cls.from_environment()
-        if getattr(config, divided) % dist.world:
-            raise ValueError(f"{divided}={getattr(config, divided)} must divide among {dist.world} processes")
-        if config.threads:
-            torch.set_num_threads(config.threads)
-        Path(out).parent.mkdir(parents=True, exist_ok=True)
-        return dist
-
-    @classmethod
-    def from_environment(cls) -> Distributed:
-        world = int(os.environ.get("WORLD_SIZE", "1"))
-        if world <= 1:
-            return cls()
-        backend = "nccl" if torch.cuda.is_available() else "gloo"
-        torch.distributed.init_process_group(backend)
-        return cls(torch.distributed.get_rank(), world, True)
-
-    def mean(self, value: float) -> float:
-        if not self.active:
-            return value
-        tensor = torch.tensor([value], dtype=torch.float64)
-        torch.distributed.all_reduce(tensor)
-        return tensor.item() / self.world
+def step_batch(config: PretrainConfig, episodes: list[Episode], norm: Normaliser, step: int,
+               rank: int = 0, world: int = 1) -> dict:
+    """This rank's share of step ``step``'s batch as normalised tensors."""
+    images, tactile, position = gather(episodes, step_picks(config, episodes, step)[rank::world], norm)
+    return {"images": images, "tactile": tactile, "position": position}
 
 
 def pretrain(bags: Path, config: PretrainConfig, out: Path, cache_dir: Path | None = None,
-             progress: bool = True, log=print) -> dict:
-    """Run (or resume) pretraining; returns the metrics written to metrics.json."""
-    dist = Distributed.start_run(config, "episodes_per_step", out)
-    out = Path(out)
+             progress: bool = True, log=print, device: str | torch.device = "auto",
+             loader_workers: int | None = None) -> dict:
+    """Run (or resume) pretraining on ``device`` (auto|cpu|cuda|cuda:N); returns the metrics
+    written to metrics.json. ``loader_workers``: see `vital.loader.step_loader`."""
+    dist = Distributed.start_run(config, "episodes_per_step", out, device)
+    device, out = dist.device, Path(out)
     min_length = (config.n_samples - 1) * config.dt_min + 1
     episodes = load_episodes(bags, Preprocessing.of(config), cache_dir, min_length=min_length)
     train, val = split_episodes(episodes, config.val_fraction, config.split_seed)
     stats = normalisation_stats(train, seed=config.seed)
     norm = Normaliser(stats)
     log(f"pretraining on {len(train)} demonstrations, validating on {len(val)} "
-        f"({', '.join(config.cameras)} at {config.image_size[0]}x{config.image_size[1]})")
+        f"({', '.join(config.cameras)} at {config.image_size[0]}x{config.image_size[1]}) on {device}")
 
-    model = build_model(config)
+    model = build_model(config).to(device)
+    scaler = grad_scaler(device)
     optimiser = torch.optim.Adam([
         {"params": [*model.vision_encoder.parameters(), *model.tactile_encoder.parameters()], "lr": config.lr_encoder},
         {"params": [*model.vision_head.parameters(), *model.tactile_head.parameters()], "lr": config.lr_head},
@@ -317,33 +296,38 @@ def pretrain(bags: Path, config: PretrainConfig, out: Path, cache_dir: Path | No
     if state is not None:
         model.load_state_dict(state["model"])
         optimiser.load_state_dict(state["optimiser"])
+        if "scaler" in state:
+            scaler.load_state_dict(state["scaler"])
         start, history, metrics = int(state["step"]), json.loads(state["history"]), json.loads(state["metrics"])
         log(f"resuming from step {start}")
     else:
-        before = evaluate(model, config, val, val_picks, norm) if val else {}
+        before = evaluate(model, config, val, val_picks, norm, device=device) if val else {}
         metrics = {"retrieval_top1_before": before.get("retrieval_top1"), "val_loss_before": before.get("loss"),
                    "chance": 1.0 / config.n_samples}
-    wrapped = torch.nn.parallel.DistributedDataParallel(model) if dist.active else model
+    wrapped = dist.wrap(model)
 
     def save_resume(step: int) -> None:
         if dist.rank == 0:
             tmp = resume_path.with_name(resume_path.name + ".tmp")
-            torch.save({"config": to_json(config), "model": model.state_dict(), "optimiser": optimiser.state_dict(),
-                        "step": step, "history": json.dumps(history), "metrics": json.dumps(metrics)}, tmp)
+            torch.save({"config": to_json(config), "model": cpu_state_dict(model), "optimiser": optimiser.state_dict(),
+                        "scaler": scaler.state_dict(), "step": step, "history": json.dumps(history), "metrics": json.dumps(metrics)}, tmp)
             tmp.replace(resume_path)
 
     images_per_step = config.episodes_per_step * config.n_samples * (len(config.cameras) + 1)
-    bar = tqdm(range(start, config.steps), initial=start, total=config.steps, desc="pretrain",
-               disable=not progress or dist.rank != 0)
+    steps = range(start, config.steps)
+    batches = step_loader(lambda step: step_batch(config, train, norm, step, dist.rank, dist.world), steps, device,
+                          loader_workers)
+    bar = tqdm(steps, initial=start, total=config.steps, desc="pretrain", disable=not progress or dist.rank != 0)
     started = time.perf_counter()
-    for step in bar:
-        picks = step_picks(config, train, step)[dist.rank::dist.world]
-        images, tactile, position = gather(train, picks, norm)
-        vision, touch = wrapped(images, tactile, position)
-        loss = contrastive_loss(vision, touch, config.temperature)
+    for step, batch in zip(bar, batches):
+        batch = to_device(batch, device)
+        with autocast(device):
+            vision, touch = wrapped(batch["images"], batch["tactile"], batch["position"])
+        loss = contrastive_loss(vision.float(), touch.float(), config.temperature)
         optimiser.zero_grad(set_to_none=True)
-        loss.backward()
-        optimiser.step()
+        scaler.scale(loss).backward()
+        scaler.step(optimiser)
+        scaler.update()
         loss_value = dist.mean(loss.item())
         if step == 0:
             metrics["first_step_loss"] = loss_value
@@ -351,14 +335,14 @@ def pretrain(bags: Path, config: PretrainConfig, out: Path, cache_dir: Path | No
         bar.set_postfix(loss=f"{loss_value:.3f}", img_s=f"{rate:.0f}")
         done = step + 1
         if val and (done % config.val_every == 0 or done == config.steps):
-            result = evaluate(model, config, val, val_picks, norm)
+            result = evaluate(model, config, val, val_picks, norm, device=device)
             history.append({"step": done, "train_loss": loss_value, "val_loss": result["loss"],
                             "retrieval_top1": result["retrieval_top1"]})
             bar.write(f"step {done}: train loss {loss_value:.3f}, val loss {result['loss']:.3f}, "
                       f"retrieval top-1 {result['retrieval_top1']:.2f}")
             save_resume(done)
 
-    final = evaluate(model, config, val, val_picks, norm) if val else {}
+    final = evaluate(model, config, val, val_picks, norm, device=device) if val else {}
     metrics.update({"retrieval_top1_after": final.get("retrieval_top1"), "val_loss_after": final.get("loss"),
                     "steps": config.steps, "train_episodes": len(train), "val_episodes": len(val),
                     "history": history})
@@ -368,8 +352,7 @@ def pretrain(bags: Path, config: PretrainConfig, out: Path, cache_dir: Path | No
         save_encoders(out, model, config, stats, metrics)
         (out.parent / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
         save_resume(config.steps)
-    if dist.active:
-        torch.distributed.destroy_process_group()
+    dist.close()
     return metrics
 
 

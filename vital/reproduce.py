@@ -20,7 +20,8 @@ rewritten from whatever cells are finished.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+import math
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from . import bags as bagfiles
@@ -85,9 +86,16 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
               docs: Path = Path("docs/results"), episodes: int = 100, trials: int = 20, noise: float = 0.0025,
               pad: str = "test", max_steps: int = 300, workers: int = 2, grid: list[Cell] | None = None,
               pretrain_overrides: list[str] | None = None, train_overrides: list[str] | None = None,
-              cache_dir: Path | None = None, video: bool = True, command: str = "", log=print) -> dict:
+              cache_dir: Path | None = None, video: bool = True, command: str = "", log=print,
+              device: str = "auto", eval_every: int | None = None, eval_trials: int = 10) -> dict:
     """Run (or resume) the grid; returns {cell name: evaluation record} of the grid's cells.
-    With ``video`` the first trial of each cell is filmed to <runs>/videos/<cell>/."""
+    With ``video`` the first trial of each cell is filmed to <runs>/videos/<cell>/.
+
+    Each cell's training is rolled out every ``eval_every`` steps (None: a quarter of its steps; 0:
+    never, keeping the lowest validation loss) with ``eval_trials`` trials on the curve's own seeds
+    (`vital.curves`, 5000..), and the checkpoint with the highest rollout success is the one
+    evaluated on the protocol's seeds (1000..); the curve goes into the cell's record."""
+    from .curves import RolloutCheck, curve_paths, read_curve
     from .train import make_config as train_config
     from .train import train
 
@@ -105,7 +113,7 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
         folder = ensure_demos(bags, task, episodes, log)
         encoders, pretraining = runs / "encoders.pt", None
         if any(cell.init == "vital" for cell in todo):
-            pretraining = _pretrained(folder, profile, pretrain_overrides, encoders, cache_dir, log)
+            pretraining = _pretrained(folder, profile, pretrain_overrides, encoders, cache_dir, log, device)
             stored = store["pretraining"]
             if stored and _outcome(stored) != _outcome(pretraining):
                 log(f"warning: these encoders (retrieval top-1 {pretraining['retrieval_top1_after']:.4f}, val loss "
@@ -116,12 +124,20 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
             checkpoint = runs / f"{cell.name}.pt"
             config = train_config(cell.policy, profile, cell.modality, encoders if cell.init == "vital" else None,
                                   overrides_for(cell.policy, train_overrides))
-            metrics = train(cell.policy, folder, config, checkpoint, cache_dir=cache_dir, log=log)
+            every = max(1, config.steps // 4) if eval_every is None else eval_every
+            check = (RolloutCheck(task=task, every=every, trials=eval_trials, noise=noise, pad=pad,
+                                  max_steps=max_steps, workers=workers) if every else None)
+            metrics = train(cell.policy, folder, config, checkpoint, cache_dir=cache_dir, log=log, device=device,
+                            rollouts=check)
             log(f"{cell.name}: evaluating {trials} trials")
             result = evaluate(checkpoint, task, trials=trials, noise=noise, pad=pad, max_steps=max_steps,
-                              workers=workers, video_dir=runs / "videos" / cell.name if video else None)
-            result.update(protocol=protocol, cell=cell.__dict__, train=metrics,
-                          encoders=pretraining if cell.init == "vital" else None, command=command)
+                              workers=workers, video_dir=runs / "videos" / cell.name if video else None,
+                              device=device)
+            curve = ([_strict(asdict(point)) for point in read_curve(curve_paths(checkpoint)[0])]
+                     if check else None)
+            result.update(protocol=protocol, cell=cell.__dict__, train=_strict(metrics),
+                          encoders=pretraining if cell.init == "vital" else None, command=command,
+                          curve=curve, curve_protocol=check.protocol() if check else None)
             _record(store_path, cell.name, result)
             write_report(task, profile, docs, command, runs)
     write_report(task, profile, docs, command, runs)
@@ -129,7 +145,13 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
     return {cell.name: stored[cell.name] for cell in grid}
 
 
-def _pretrained(folder: Path, profile: str, overrides: list[str] | None, encoders: Path, cache_dir, log) -> dict:
+def _strict(record: dict) -> dict:
+    """``record`` with NaN (no validation set) as None, so that the JSON store stays strict JSON."""
+    return {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in record.items()}
+
+
+def _pretrained(folder: Path, profile: str, overrides: list[str] | None, encoders: Path, cache_dir, log,
+                device: str = "auto") -> dict:
     """The scalar metrics of the encoders at ``encoders``, pretraining them first unless finished."""
     from .pretrain import make_config, pretrain
 
@@ -139,7 +161,7 @@ def _pretrained(folder: Path, profile: str, overrides: list[str] | None, encoder
     if metrics.get("steps") == config.steps:
         log(f"encoders: {encoders} (finished)")
     else:
-        metrics = pretrain(folder, config, encoders, cache_dir=cache_dir, log=log)
+        metrics = pretrain(folder, config, encoders, cache_dir=cache_dir, log=log, device=device)
     return {k: v for k, v in metrics.items() if isinstance(v, (int, float, str))}
 
 

@@ -4,10 +4,15 @@
         --profile cpu --out runs/act_vt.pt
 
 Samples are (episode, t) windows: the observation at t and the goal chunk t .. t + horizon - 1
-(padded with the last goal past the episode's end). Validation loss on held-out episodes every
-``val_every`` steps; the best checkpoint is kept in ``--out`` (config, statistics and weights,
-loadable with torch.load(weights_only=True)), the latest state in ``<out>.resume.pt`` (resume by
-running the same command again), and a CSV log beside them. Runs under torchrun with DDP.
+(padded with the last goal past the episode's end); the batch of step s is drawn from (seed, s), built
+by a DataLoader (`vital.loader`). Validation loss on held-out episodes every ``val_every`` steps.
+The best checkpoint is kept in ``--out`` (config, statistics and CPU weights, loadable with
+torch.load(weights_only=True) on any machine): by default the lowest validation loss; with rollout
+checks (``--eval-every N --eval-trials K``, `vital.curves`) the highest rollout success in the lab,
+ties going to the later step, with the curve in ``<out>.curve.csv`` / ``.png``. The latest state
+is in ``<out>.resume.pt`` (resume by running the same command again); a CSV log and TensorBoard
+event files (``<out>.tb/``) go beside them. Runs on ``--device`` (CUDA with bf16 / fp16 autocast,
+or the CPU in fp32) and under torchrun with DDP.
 """
 
 from __future__ import annotations
@@ -15,6 +20,8 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import math
+import shutil
 import time
 from pathlib import Path
 
@@ -26,7 +33,8 @@ from tqdm import tqdm
 from .config import from_json, load_resume_state, load_saved, to_json, with_overrides
 from .dataset import Episode, Preprocessing, load_episodes, normalisation_stats, split_episodes
 from .policies import PROFILES, Policy, policy_class
-from .pretrain import Distributed
+from .device import Distributed, autocast, cpu_state_dict, grad_scaler, resolve_device, to_device
+from .loader import step_loader
 
 
 def make_config(policy: str, profile: str, modality: str, encoders: str | None = None,
@@ -95,13 +103,15 @@ def random_picks(episodes: list[Episode], count: int, rng: np.random.Generator) 
 # --- checkpoints ---------------------------------------------------------------------------------
 
 def save_policy(path: Path, policy: Policy, metrics: dict) -> None:
+    """A policy checkpoint with CPU tensors, whatever device trained it."""
     torch.save({"kind": "vital_policy", "policy": policy.name, "config": to_json(policy.config),
                 "stats": json.dumps(policy.stats), "metrics": json.dumps(metrics),
-                "weights": policy.state_dict()}, path)
+                "weights": cpu_state_dict(policy)}, path)
 
 
-def load_policy(path: Path, modality: str | None = None) -> Policy:
-    """A trained policy, ready for inference (`Policy.for_inference`). ``modality``, when given, must match the checkpoint's."""
+def load_policy(path: Path, modality: str | None = None, device: str | torch.device = "cpu") -> Policy:
+    """A trained policy on ``device``, ready for inference (`Policy.for_inference`). ``modality``,
+    when given, must match the checkpoint's."""
     blob = load_saved(path, "vital_policy", "policy checkpoint", "vital train")
     cls = policy_class(blob["policy"])
     config = from_json(cls.config_class, blob["config"])
@@ -110,100 +120,201 @@ def load_policy(path: Path, modality: str | None = None) -> Policy:
     policy = cls(config, json.loads(blob["stats"]))
     policy.load_state_dict(blob["weights"])
     policy.metrics = json.loads(blob["metrics"])
-    return policy.for_inference()
+    return policy.to(resolve_device(device)).for_inference()
+
+
+def recorded_task(episodes: list[Episode]) -> str:
+    """The task the demonstrations were recorded for (bag metadata); a ValueError if they disagree."""
+    tasks = sorted({str(e.facts.get("task")) for e in episodes if e.facts.get("task")})
+    if len(tasks) != 1:
+        raise ValueError(f"the demonstrations name {'no task' if not tasks else 'tasks ' + ', '.join(tasks)}: "
+                         "give the task to roll out in (--eval-task)")
+    return tasks[0]
 
 
 # --- the loop ------------------------------------------------------------------------------------
 
 @torch.no_grad()
-def validate(policy: Policy, episodes: list[Episode], picks, config, chunk: int = 16) -> float:
+def validate(policy: Policy, episodes: list[Episode], picks, config, chunk: int = 16,
+             device: torch.device = torch.device("cpu")) -> float:
     was_training = policy.training
     policy.eval()
-    with torch.random.fork_rng():
+    devices = [device] if device.type == "cuda" else []
+    with torch.random.fork_rng(devices=devices):
         torch.manual_seed(config.seed)  # the same noise every pass: diffusion losses are comparable
-        losses = [policy(windows(episodes, picks[k:k + chunk], config))[0].item() * len(picks[k:k + chunk])
-                  for k in range(0, len(picks), chunk)]
+        losses = []
+        for k in range(0, len(picks), chunk):
+            part = picks[k:k + chunk]
+            with autocast(device):
+                losses.append(policy(to_device(windows(episodes, part, config), device))[0].item() * len(part))
     policy.train(was_training)
     return sum(losses) / len(picks)
 
 
-def setup(policy_name: str, bags: Path, config, cache_dir: Path | None = None):
-    """(policy, optimiser, train episodes, validation episodes) of a fresh training run."""
+def setup(policy_name: str, bags: Path, config, cache_dir: Path | None = None,
+          device: torch.device = torch.device("cpu")):
+    """(policy on ``device``, optimiser, train episodes, validation episodes) of a fresh training run."""
     episodes = load_episodes(bags, Preprocessing.of(config), cache_dir)
     train_eps, val_eps = split_episodes(episodes, config.val_fraction, config.split_seed)
     torch.manual_seed(config.seed)
     policy = policy_class(policy_name)(config, policy_stats(train_eps, config.horizon, config.seed))
     if config.encoders:
         policy.load_pretrained(config.encoders)
+    policy.to(device)
     # fused: on a CPU, AdamW's default loop over tensors takes nearly as long as the backward pass
     optimiser = torch.optim.AdamW(policy.optim_groups(), weight_decay=config.weight_decay, fused=True)
     return policy, optimiser, train_eps, val_eps
 
 
-def optimiser_step(policy: Policy, optimiser, loss: torch.Tensor) -> None:
+def train_batch(episodes: list[Episode], config, step: int, rank: int = 0, world: int = 1) -> dict:
+    """The batch of optimisation step ``step`` (this rank's share of it), from (seed, step) alone."""
+    picks = random_picks(episodes, config.batch_size, np.random.default_rng([config.seed, step]))
+    return windows(episodes, picks[rank::world], config)
+
+
+def train_step(model, policy: Policy, optimiser, scaler, batch: dict, device: torch.device):
+    """One optimisation step: forward (``model``: the policy or its DDP wrapper) under autocast,
+    scaled backward, gradient clipping at norm 10, the optimiser's step. Returns (loss, info)."""
+    with autocast(device):
+        loss, info = model(to_device(batch, device))
     optimiser.zero_grad(set_to_none=True)
-    loss.backward()
+    scaler.scale(loss).backward()
+    scaler.unscale_(optimiser)
     torch.nn.utils.clip_grad_norm_(policy.parameters(), 10.0)
-    optimiser.step()
+    scaler.step(optimiser)
+    scaler.update()
+    return loss, info
+
+
+class TrainingLog:
+    """The CSV log (one row per validation) and TensorBoard event files beside the checkpoint."""
+
+    COLUMNS = "step,train_loss,val_loss,lr,seconds\n"
+
+    def __init__(self, out: Path, resumed_at: int, enabled: bool, tensorboard: bool = True) -> None:
+        self.csv = out.with_suffix(".log.csv")
+        self.enabled = enabled
+        self.board = None
+        if not enabled:
+            return
+        if not resumed_at or not self.csv.is_file():
+            self.csv.write_text(self.COLUMNS)
+        if tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+
+            # purge_step: a resumed run overwrites what the interrupted one logged after its last save
+            self.board = SummaryWriter(str(out.with_name(out.name + ".tb")), purge_step=resumed_at or None)
+
+    def scalars(self, step: int, values: dict[str, float]) -> None:
+        if self.board is not None:
+            for key, value in values.items():
+                if value is not None and math.isfinite(value):
+                    self.board.add_scalar(key, value, step)
+
+    def row(self, step: int, train_loss: float, val_loss: float, lr: float, seconds: float) -> None:
+        if self.enabled:
+            with open(self.csv, "a", newline="") as f:
+                csv.writer(f).writerow([step, f"{train_loss:.6f}", f"{val_loss:.6f}", f"{lr:.3g}", f"{seconds:.1f}"])
+
+    def close(self) -> None:
+        if self.board is not None:
+            self.board.close()
 
 
 def train(policy_name: str, bags: Path, config, out: Path, cache_dir: Path | None = None,
-          progress: bool = True, log=print) -> dict:
-    """Train (or resume) a policy; returns its metrics (also stored in the checkpoint)."""
+          progress: bool = True, log=print, device: str | torch.device = "auto", rollouts=None,
+          loader_workers: int | None = None, tensorboard: bool = True, keep_snapshots: bool = False) -> dict:
+    """Train (or resume) a policy; returns its metrics (also stored in the checkpoint).
+
+    ``device``: auto|cpu|cuda|cuda:N. ``rollouts``: a `vital.curves.RolloutCheck`; with it the
+    kept checkpoint is the one with the highest rollout success. ``loader_workers``: DataLoader
+    worker processes (None: `vital.loader.default_workers`). ``keep_snapshots``: keep every rolled-out
+    snapshot (<out stem>.stepNNNNNNN.pt) rather than only the best, for `vital curve --run`."""
     cls = policy_class(policy_name)
-    dist = Distributed.start_run(config, "batch_size", out)
-    out = Path(out)
-    policy, optimiser, train_eps, val_eps = setup(policy_name, bags, config, cache_dir)
+    dist = Distributed.start_run(config, "batch_size", out, device)
+    device, out, main = dist.device, Path(out), dist.rank == 0
+    policy, optimiser, train_eps, val_eps = setup(policy_name, bags, config, cache_dir, device)
     log(f"training {cls.name} ({config.modality}, encoders: {config.encoders or 'random'}) on "
-        f"{len(train_eps)} demonstrations, validating on {len(val_eps)}")
+        f"{len(train_eps)} demonstrations, validating on {len(val_eps)}, on {device}"
+        + (f" with DDP x {dist.world}" if dist.active else ""))
     warmup = getattr(config, "warmup_steps", 0)
     schedule = (get_cosine_schedule_with_warmup(optimiser, warmup, config.steps) if cls.name == "diffusion"
                 else get_constant_schedule_with_warmup(optimiser, warmup))
+    scaler = grad_scaler(device)
     ema = None
     if getattr(config, "ema_decay", 0.0) > 0:
         ema = torch.optim.swa_utils.AveragedModel(policy, multi_avg_fn=torch.optim.swa_utils.get_ema_multi_avg_fn(config.ema_decay))
     val_picks = random_picks(val_eps, config.val_samples, np.random.default_rng([config.seed, 10**9])) if val_eps else []
 
     resume_path = out.with_name(out.name + ".resume.pt")
-    log_path = out.with_suffix(".log.csv")
     start, best, metrics = 0, float("inf"), {}
     state = load_resume_state(resume_path, config)
     if state is not None:
         policy.load_state_dict(state["weights"])
         optimiser.load_state_dict(state["optimiser"])
         schedule.load_state_dict(state["schedule"])
+        if "scaler" in state:
+            scaler.load_state_dict(state["scaler"])
         if ema is not None:
             ema.load_state_dict(state["ema"])
         if "torch_rng" in state:  # states saved before it was kept resume with a fresh stream
             torch.set_rng_state(state["torch_rng"])
+        if "cuda_rng" in state and device.type == "cuda":
+            torch.cuda.set_rng_state(state["cuda_rng"], device)
         start, best, metrics = int(state["step"]), float(state["best"]), json.loads(state["metrics"])
         log(f"resuming from step {start}")
-    elif dist.rank == 0:
-        log_path.write_text("step,train_loss,val_loss,lr,seconds\n")
-    wrapped = torch.nn.parallel.DistributedDataParallel(policy) if dist.active else policy
+    training_log = TrainingLog(out, start, enabled=main, tensorboard=tensorboard)
+    curve = out.with_suffix(".curve.csv")
+    if rollouts is not None and main and not start:
+        curve.unlink(missing_ok=True)  # a fresh run starts a fresh curve
+    wrapped = dist.wrap(policy)
 
     def evaluated_model() -> Policy:
         return ema.module if ema is not None else policy
 
     def save_resume(step: int) -> None:
-        if dist.rank == 0:
-            state = {"config": to_json(config), "weights": policy.state_dict(), "optimiser": optimiser.state_dict(),
-                     "schedule": schedule.state_dict(), "step": step, "best": best, "metrics": json.dumps(metrics),
+        if main:
+            state = {"config": to_json(config), "weights": cpu_state_dict(policy), "optimiser": optimiser.state_dict(),
+                     "schedule": schedule.state_dict(), "scaler": scaler.state_dict(), "step": step, "best": best,
+                     "metrics": json.dumps(metrics),
                      "torch_rng": torch.get_rng_state()}  # ACT's latent and DP's noise draws go on as unbroken
+            if device.type == "cuda":
+                state["cuda_rng"] = torch.cuda.get_rng_state(device)
             if ema is not None:
-                state["ema"] = ema.state_dict()
+                state["ema"] = cpu_state_dict(ema)
             tmp = resume_path.with_name(resume_path.name + ".tmp")
             torch.save(state, tmp)
             tmp.replace(resume_path)
 
-    bar = tqdm(range(start, config.steps), initial=start, total=config.steps, desc=f"train {cls.name}",
-               disable=not progress or dist.rank != 0)
-    started, losses = time.perf_counter(), []
-    for step in bar:
-        rng = np.random.default_rng([config.seed, step])
-        picks = random_picks(train_eps, config.batch_size, rng)[dist.rank::dist.world]
-        loss, info = wrapped(windows(train_eps, picks, config))
-        optimiser_step(policy, optimiser, loss)
+    def check_rollouts(step: int, val_loss: float) -> None:
+        """Roll the current model out (`vital.curves`); keep it as ``out`` if it is the best so far."""
+        from .curves import record_rollout, snapshot_path
+
+        if main:
+            snapshot = snapshot_path(out, step)
+            save_policy(snapshot, evaluated_model(), {**metrics, "last_step": step, "val_loss": val_loss})
+            point, chosen = record_rollout(rollouts, out, snapshot, step, val_loss, device=str(device),
+                                           title=f"{cls.name} {config.modality} ({out.stem})", log=bar.write)
+            training_log.scalars(step, {"rollout/success_rate": point.success_rate})
+            metrics.update(rollout_success_rate=point.success_rate, curve=str(curve))
+            if chosen.step == step:
+                metrics.update(best_step=step, best_success_rate=point.success_rate, best_val_loss=val_loss)
+                save_policy(snapshot, evaluated_model(), {**metrics, "last_step": step, "val_loss": val_loss})
+                kept = out.with_name(out.name + ".tmp")
+                shutil.copyfile(snapshot, kept)
+                kept.replace(out)
+            if not keep_snapshots:
+                snapshot.unlink()
+        if dist.active:
+            torch.distributed.barrier()
+
+    steps = range(start, config.steps)
+    batches = step_loader(lambda step: train_batch(train_eps, config, step, dist.rank, dist.world), steps, device,
+                          loader_workers)
+    bar = tqdm(steps, initial=start, total=config.steps, desc=f"train {cls.name}", disable=not progress or not main)
+    started, losses, val_loss = time.perf_counter(), [], float("nan")
+    for step, batch in zip(bar, batches):
+        loss, info = train_step(wrapped, policy, optimiser, scaler, batch, device)
         schedule.step()
         if ema is not None:
             ema.update_parameters(policy)
@@ -212,25 +323,32 @@ def train(policy_name: str, bags: Path, config, out: Path, cache_dir: Path | Non
             metrics["first_step_loss"] = losses[-1]
         bar.set_postfix(loss=f"{losses[-1]:.4f}")
         done = step + 1
-        if done % config.val_every == 0 or done == config.steps:
-            val_loss = validate(evaluated_model(), val_eps, val_picks, config) if val_eps else float("nan")
+        validating = done % config.val_every == 0 or done == config.steps
+        rolling_out = rollouts is not None and (done % rollouts.every == 0 or done == config.steps)
+        if done % 10 == 0 or validating or rolling_out:
+            rate = config.batch_size * (done - start) / (time.perf_counter() - started)
+            training_log.scalars(done, {"train/loss": losses[-1], **{f"train/{k}": v for k, v in info.items()},
+                                        "train/lr": schedule.get_last_lr()[0], "train/samples_per_second": rate})
+        if validating or rolling_out:
+            val_loss = validate(evaluated_model(), val_eps, val_picks, config, device=device) if val_eps else float("nan")
+            training_log.scalars(done, {"val/loss": val_loss})
+        if validating:
             train_loss = float(np.mean(losses[-config.val_every:]))
-            if dist.rank == 0:
-                with open(log_path, "a", newline="") as f:
-                    csv.writer(f).writerow([done, f"{train_loss:.6f}", f"{val_loss:.6f}",
-                                            f"{schedule.get_last_lr()[0]:.3g}", f"{time.perf_counter() - started:.1f}"])
+            training_log.row(done, train_loss, val_loss, schedule.get_last_lr()[0], time.perf_counter() - started)
             bar.write(f"step {done}: train loss {train_loss:.4f}, val loss {val_loss:.4f}")
             metrics.update(last_step=done, train_loss=train_loss, val_loss=val_loss)
-            if not val_eps or val_loss < best:
+            if rollouts is None and (not val_eps or val_loss < best):
                 best = val_loss
                 metrics.update(best_step=done, best_val_loss=val_loss)
-                if dist.rank == 0:
+                if main:
                     save_policy(out, evaluated_model(), metrics)
+        if rolling_out:
+            check_rollouts(done, val_loss)
+        if validating or rolling_out:
             save_resume(done)
     if config.steps > start:
         metrics["samples_per_second"] = config.batch_size * (config.steps - start) / (time.perf_counter() - started)
-        if dist.rank == 0:
-            save_resume(config.steps)
-    if dist.active:
-        torch.distributed.destroy_process_group()
+        save_resume(config.steps)
+    training_log.close()
+    dist.close()
     return metrics

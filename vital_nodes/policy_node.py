@@ -46,13 +46,14 @@ class PolicyNode(Node):
         self.declare_parameter("threads", 1)  # on 2 shared cores one thread is fastest (docs/benchmarks.md)
         self.declare_parameter("plan_ahead", 2)  # ticks; DP's re-plan takes longer than one tick here
         self.declare_parameter("observation_log", "")
+        self.declare_parameter("device", "auto")  # auto|cpu|cuda|cuda:N; auto = CUDA when available
         p = lambda name: self.get_parameter(name).value  # noqa: E731
         if not p("policy"):
             raise ValueError("policy_node: the policy parameter (a `vital train` checkpoint) is required")
         if p("noise_std") < 0 or p("rate_hz") <= 0 or p("stale_after") <= 0:
             raise ValueError("policy_node: noise_std must be >= 0, rate_hz and stale_after > 0")
         torch.set_num_threads(p("threads"))
-        self.policy = load_policy(p("policy"))
+        self.policy = load_policy(p("policy"), device=p("device"))
         if self.policy.chunks is not None:
             self.policy.plan_ahead(p("plan_ahead"), background=True)
         cfg = self.policy.config
@@ -83,8 +84,8 @@ class PolicyNode(Node):
         self.holding, self._reported = True, []  # hold until every stream has arrived
         self.create_timer(1.0 / p("rate_hz"), self._step)
         ahead = f", planning {p('plan_ahead')} ticks ahead" if self.policy.chunks is not None else ""
-        self.get_logger().info(f"{self.policy.name} ({cfg.modality}) from {p('policy')}, noise {self.noise_std} m"
-                               f"{ahead}, listening to {len(streams)} streams")
+        self.get_logger().info(f"{self.policy.name} ({cfg.modality}) from {p('policy')} on {self.policy.device}, "
+                               f"noise {self.noise_std} m{ahead}, listening to {len(streams)} streams")
 
     def _on_message(self, topic: str, data: bytes) -> None:
         self.latest[topic] = (time.monotonic(), msg.deserialize(data, t.TYPES[topic]))

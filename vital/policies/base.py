@@ -114,6 +114,11 @@ class Policy(nn.Module):
         self.stats = stats
         self.norm = Normalisation(stats)
 
+    @property
+    def device(self) -> torch.device:
+        """Where the policy's weights are (its normalisation buffers always exist)."""
+        return self.norm.state_mean.device
+
     def reset(self) -> None:
         raise NotImplementedError
 
@@ -166,7 +171,7 @@ class Policy(nn.Module):
     def observation_batch(self, obs: dict) -> dict:
         """One step's raw observation -> a batch of one. ``obs`` as the lab gives it: "images"
         {camera: H x W x 3 uint8}, "tactile" H x W x 3, "ee_pos" (3), "gripper_width"; images and
-        tactile are resized to the policy's sizes as the dataset does."""
+        tactile are resized to the policy's sizes as the dataset does. Tensors on the policy's device."""
         cfg = self.config
         state = np.array([*obs["ee_pos"], obs["gripper_width"]], dtype=np.float32)
         batch = {"state": torch.from_numpy(state)[None]}
@@ -176,4 +181,6 @@ class Policy(nn.Module):
         if cfg.uses_tactile:
             tactile = fit(np.asarray(obs["tactile"], dtype=np.float32), cfg.tactile_size)
             batch["tactile"] = torch.from_numpy(np.ascontiguousarray(tactile)).permute(2, 0, 1).contiguous()[None]
+        if self.device.type != "cpu":
+            batch = {k: v.to(self.device) for k, v in batch.items()}
         return batch

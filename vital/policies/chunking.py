@@ -39,7 +39,7 @@ class ChunkQueue:
         self._pending, self._queue = None, []
 
     def _chunk(self, batch: dict) -> np.ndarray:
-        return self.policy.predict_chunk(batch)[0].numpy()
+        return self.policy.predict_chunk(batch)[0].cpu().numpy()
 
     def __call__(self, obs: dict) -> np.ndarray:
         if not self._queue:

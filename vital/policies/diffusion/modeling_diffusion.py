@@ -175,10 +175,12 @@ class DiffusionPolicy(Policy):
     def predict_chunk(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
         cond = self._condition(batch)
         films = self.unet.global_films(cond)  # once per re-plan, not per denoising step
-        x = torch.randn(len(cond), self.config.horizon, ACTION_DIM, generator=generator)
+        # drawn where the generator lives (the CPU by default), so a seed gives the same noise on any device
+        x = torch.randn(len(cond), self.config.horizon, ACTION_DIM, generator=generator,
+                        device=generator.device if generator is not None else cond.device).to(cond)
         self.sampler.set_timesteps(self.config.inference_steps)
         for t in self.sampler.timesteps:
-            eps = self.unet.denoise(x, t.expand(len(x)), films)
+            eps = self.unet.denoise(x, t.to(x.device).expand(len(x)), films)
             x = self.sampler.step(eps, t, x, generator=generator).prev_sample
         return self._from_unit(x)
 
