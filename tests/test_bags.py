@@ -52,6 +52,7 @@ def test_round_trip_with_both_readers(tmp_path):
     assert meta["ros_distro"] == "jazzy" and meta["duration"]["nanoseconds"] == 11 * 100_000_000
     counts = {x["topic_metadata"]["name"]: x["message_count"] for x in meta["topics_with_message_count"]}
     assert counts[t.TACTILE_STRAIN] == 12 and counts[t.camera_compressed("top")] == 12
+    assert t.OBJECT_POSES not in counts  # a bag without the sim-only topic (as a real robot's) is a whole bag
     for x in meta["topics_with_message_count"]:
         assert x["topic_metadata"]["type_description_hash"].startswith("RIHS01_")
         assert x["topic_metadata"]["offered_qos_profiles"][0]["reliability"] == "reliable"
@@ -145,9 +146,61 @@ def test_collect_writes_the_same_layout(tmp_path):
     assert meta["custom_data"]["operator"] == "scripted" and meta["custom_data"]["success"] in ("True", "False")
     steps = int(meta["custom_data"]["steps"])
     counts = {x["topic_metadata"]["name"]: x["message_count"] for x in meta["topics_with_message_count"]}
+    assert set(counts) == set(t.RECORDED_TOPICS) and t.OBJECT_POSES in t.RECORDED_TOPICS
     for topic in t.RECORDED_TOPICS:
         assert counts[topic] == steps, topic
     assert json.loads(json.dumps(meta))  # plain data
+
+
+def test_sim_bags_hold_the_object_poses_every_step(small_bags):
+    """/sim/object_poses in a `vital collect` bag: one PoseArray per step, stamped with the step, in
+    the world frame, the task's objects in the documented order, as both independent readers see it."""
+    from rosbags.highlevel import AnyReader
+
+    assert t.OBJECT_POSES in t.SIM_ONLY_TOPICS and t.TYPES[t.OBJECT_POSES] == "geometry_msgs/msg/PoseArray"
+    path = sorted((small_bags / "usb_plug").glob("episode_*"))[0]
+    meta = bags.read_metadata(path)
+    assert meta["custom_data"]["objects"] == "plug,plug_tip,target_port,holder" == ",".join(t.OBJECT_NAMES["usb_plug"])
+    steps = int(meta["custom_data"]["steps"])
+    with AnyReader([path], default_typestore=msg.TYPESTORE) as reader:
+        (connection,) = [c for c in reader.connections if c.topic == t.OBJECT_POSES]
+        assert connection.msgtype == "geometry_msgs/msg/PoseArray"
+        by_rosbags = [(log_ns, reader.deserialize(data, connection.msgtype))
+                      for _, log_ns, data in reader.messages(connections=[connection])]
+        ee = [c for c in reader.connections if c.topic == t.EE_POSE]
+        ee_stamps = [msg.stamp_ns(reader.deserialize(data, c.msgtype).header) for c, _, data in reader.messages(ee)]
+    by_mcap = [m.ros_msg for m in read_ros2_messages(str(next(path.glob("*.mcap"))), topics=[t.OBJECT_POSES])]
+    assert len(by_rosbags) == len(by_mcap) == steps
+    assert [msg.stamp_ns(m.header) for _, m in by_rosbags] == [log for log, _ in by_rosbags] == ee_stamps
+    for (_, a), b in zip(by_rosbags, by_mcap):
+        assert a.header.frame_id == b.header.frame_id == t.WORLD_FRAME and len(a.poses) == len(b.poses) == 4
+        assert np.array_equal(msg.pose_array_to_array(a), msg.pose_array_to_array(b))
+    first = msg.pose_array_to_array(by_rosbags[0][1])
+    np.testing.assert_allclose(np.linalg.norm(first[:, 3:], axis=1), 1.0, atol=1e-6)  # unit quaternions
+    np.testing.assert_array_equal(first[1:, 3:], [[1.0, 0.0, 0.0, 0.0]] * 3)  # points: identity orientation
+
+
+def test_object_layout_covers_every_task_pose():
+    """OBJECT_NAMES names every pose of each task's privileged state, and only poses and points."""
+    from sim_bridge import TASKS, Lab, LabConfig
+
+    assert set(t.OBJECT_NAMES) == set(TASKS)
+    with Lab(LabConfig(render=False, tactile=False)) as lab:
+        for task in TASKS:
+            lab.reset(task, 0)
+            objects = lab.privileged_state()["objects"]
+            poses = {name for name, value in objects.items() if np.shape(value) == (7,)}
+            assert poses <= set(t.OBJECT_NAMES[task]) <= set(objects), task
+            array = lm.object_array(task, objects)
+            assert array.shape == (len(t.OBJECT_NAMES[task]), 7)
+            topic, data = lm.object_poses_message(5, task, objects)
+            decoded = msg.deserialize(data, t.TYPES[topic])
+            assert msg.stamp_ns(decoded.header) == 5 and decoded.header.frame_id == t.WORLD_FRAME
+            np.testing.assert_array_equal(msg.pose_array_to_array(decoded), array)
+            for name, row in zip(t.OBJECT_NAMES[task], array):
+                np.testing.assert_array_equal(row[:len(objects[name])], objects[name])
+    with pytest.raises(ValueError, match="no object layout for task 'nope'"):
+        lm.object_array("nope", {})
 
 
 def test_a_stacking_demo_goes_on_past_the_success_with_the_hand_open(tmp_path):

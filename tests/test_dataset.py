@@ -1,5 +1,6 @@
 """Episode bags -> aligned arrays: alignment against the lab itself, cache, bad bags, splits, stats."""
 
+import dataclasses
 import shutil
 
 import numpy as np
@@ -7,11 +8,14 @@ import pytest
 
 from sim_bridge import Lab, LabConfig
 from sim_bridge.operators import run_episode
-from vital import dataset
+from vital import bags, dataset
+from vital import lab_messages as lm
+from vital import topics as t
 from vital.dataset import (STD_FLOOR, Episode, Preprocessing, load_episode, load_episodes, normalisation_stats,
                            sample_timesteps, split_episodes)
 
 SMALL = Preprocessing(image_size=(48, 64), tactile_size=(60, 80))
+SMALL_OBJECTS = dataclasses.replace(SMALL, cameras=("wrist",), objects=True)  # one camera: a faster decode
 
 
 def episode_dirs(root):
@@ -20,22 +24,104 @@ def episode_dirs(root):
 
 def test_arrays_match_what_the_lab_did(small_bags, tmp_path):
     episode = load_episode(episode_dirs(small_bags)[0], SMALL, tmp_path)
-    states, goals = [], []
+    with_objects = load_episode(episode_dirs(small_bags)[0], SMALL_OBJECTS, tmp_path)
+    states, goals, objects = [], [], []
 
     def record(obs, goal, info):
         goals.append(goal)
+        states.append([*obs["ee_pos"], obs["gripper_width"]])
+        objects.append(lab.privileged_state()["objects"])
 
     with Lab(LabConfig(height=48, width=64)) as lab:
         first = lab.reset("usb_plug", 20)
         states.append([*first["ee_pos"], first["gripper_width"]])
-        summary = run_episode(lab, "usb_plug", 20, on_step=lambda obs, goal, info: (
-            record(obs, goal, info), states.append([*obs["ee_pos"], obs["gripper_width"]])))
+        objects.append(lab.privileged_state()["objects"])
+        summary = run_episode(lab, "usb_plug", 20, on_step=record)
     assert len(episode) == summary["steps"] == int(episode.facts["steps"])
     np.testing.assert_allclose(episode.state, np.array(states[:-1]), atol=1e-6)  # obs before each goal
     np.testing.assert_allclose(episode.goal, np.array(goals), atol=1e-6)
     assert episode.images.shape == (len(episode), 6, 48, 64, 3) and episode.images.dtype == np.uint8
     assert episode.tactile.shape == (len(episode), 60, 80, 3)
     assert episode.facts["task"] == "usb_plug" and episode.facts["pad"] == "train"
+
+    # the object poses: the lab's privileged state at each step (the state the step's observation shows)
+    assert episode.objects is None and episode.object_names == ()
+    assert with_objects.objects.shape == (len(episode), 4, 7) and with_objects.objects.dtype == np.float32
+    assert with_objects.object_names == t.OBJECT_NAMES["usb_plug"] == ("plug", "plug_tip", "target_port", "holder")
+    for i in (0, 1, len(episode) // 2, len(episode) - 1):
+        for k, name in enumerate(with_objects.object_names):
+            value = objects[i][name]  # a pose (x, y, z, qw, qx, qy, qz) or a point (x, y, z)
+            np.testing.assert_allclose(with_objects.objects[i, k, :len(value)], value, atol=1e-6)
+    np.testing.assert_allclose(with_objects.objects, [lm.object_array("usb_plug", o) for o in objects[:-1]], atol=1e-6)
+    assert np.ptp(with_objects.objects[:, 0, :3], axis=0).max() > 0.05  # the plug moves
+    for name in ("tactile", "state", "goal"):  # the rest is what the preprocessing without objects gives
+        assert np.array_equal(getattr(with_objects, name), getattr(episode, name)), name
+    assert np.array_equal(with_objects.images[:, 0], episode.images[:, 0])  # the wrist camera
+    again = load_episode(episode_dirs(small_bags)[0], SMALL_OBJECTS, tmp_path)
+    assert again.from_cache and np.array_equal(again.objects, with_objects.objects)
+
+
+def test_cache_keys_without_objects_are_those_of_before():
+    """Preprocessing without objects keys the cache as before the option existed (no rebuilds)."""
+    assert Preprocessing().key() == (
+        '{"cameras": ["wrist", "front", "left", "right", "back", "top"], "image_size": [240, 320], '
+        '"tactile_lag": 0, "tactile_size": [240, 320], "version": 1}')
+    assert SMALL.key() == (
+        '{"cameras": ["wrist", "front", "left", "right", "back", "top"], "image_size": [48, 64], '
+        '"tactile_lag": 0, "tactile_size": [60, 80], "version": 1}')
+    assert '"objects": true' in dataclasses.replace(SMALL, objects=True).key()
+
+    class Config:  # a stage's config with or without the flag
+        cameras, image_size, tactile_size, tactile_lag = ("wrist",), (24, 32), (24, 32), 0
+
+    assert Preprocessing.of(Config()).objects is False
+    Config.objects = True
+    assert Preprocessing.of(Config()).objects is True
+
+
+def test_a_sim_bag_without_object_poses_loads_as_before_and_is_skipped_when_they_are_asked_for(
+        small_bags, tmp_path, capsys):
+    """A sim bag recorded before /sim/object_poses existed: the same bag less that topic."""
+    source, other = episode_dirs(small_bags)[:2]
+    root = tmp_path / "bags"
+    facts = {k: v for k, v in bags.read_metadata(source)["custom_data"].items() if k != "objects"}
+    writer = bags.EpisodeWriter(root / "usb_plug" / "episode_0000", facts)
+    for topic, log_ns, data in bags.read_raw_messages(source):
+        if topic != t.OBJECT_POSES:
+            writer.write(topic, log_ns, data)
+    older = writer.close()
+    shutil.copytree(other, root / "usb_plug" / "episode_0001")
+
+    plain = load_episodes(root, SMALL, tmp_path / "cache")
+    assert [e.name for e in plain] == [str(older), str(root / "usb_plug" / "episode_0001")]
+    assert all(e.objects is None for e in plain)
+    original = load_episode(source, SMALL, tmp_path / "cache")
+    for name in dataset.ARRAYS:
+        assert np.array_equal(getattr(plain[0], name), getattr(original, name)), name
+    assert capsys.readouterr().err == ""
+
+    (sim,) = load_episodes(root, SMALL_OBJECTS, tmp_path / "cache")
+    assert sim.name == str(root / "usb_plug" / "episode_0001") and sim.objects.shape == (len(sim), 4, 7)
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith(f"skipping {older}: BagError: no object poses (/sim/object_poses, sim-only")
+
+
+def test_a_real_robot_bag_loads_without_objects_and_is_skipped_with_them(tmp_path, capsys):
+    """A bag as a real robot's recorder writes it (the lab's message builders, no sim-only topic)."""
+    from test_bags import write_steps
+
+    writer = bags.EpisodeWriter(tmp_path / "bags" / "usb_plug" / "episode_0000",
+                                {"task": "usb_plug", "operator": "vr", "success": "True"})
+    write_steps(writer, 12)
+    path = writer.close()
+    prep = Preprocessing(cameras=("top",), image_size=(24, 32), tactile_size=(24, 32))
+    (episode,) = load_episodes(tmp_path / "bags", prep, tmp_path / "cache")
+    assert len(episode) == 12 and episode.objects is None
+    assert capsys.readouterr().err == ""
+    with pytest.raises(ValueError, match="no usable episode bags"):
+        load_episodes(tmp_path / "bags", dataclasses.replace(prep, objects=True), tmp_path / "cache")
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.startswith(f"skipping {path}: BagError: no object poses (/sim/object_poses")
 
 
 def test_second_read_decodes_nothing_and_a_changed_option_rebuilds(small_bags, tmp_path, monkeypatch):

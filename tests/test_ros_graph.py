@@ -68,6 +68,16 @@ def test_recorded_bag_opens_with_both_readers(recorded):
     info = next(d.ros_msg for d in decoded if d.channel.topic == t.camera_info("wrist"))
     assert (info.height, info.width, info.distortion_model) == (H, W, "plumb_bob")
 
+    # the sim-only object poses: recorded, one per sim state, stamped with it, the task's objects in order
+    assert t.OBJECT_POSES in counts and meta["custom_data"]["objects"] == ",".join(t.OBJECT_NAMES["usb_plug"])
+    poses = [d.ros_msg for d in decoded if d.channel.topic == t.OBJECT_POSES]
+    assert all(len(m.poses) == 4 and m.header.frame_id == t.WORLD_FRAME for m in poses)
+    state_stamps = {msg.stamp_ns(d.ros_msg.header) for d in decoded if d.channel.topic == t.EE_POSE}
+    pose_stamps = [msg.stamp_ns(m.header) for m in poses]
+    assert np.all(np.diff(pose_stamps) > 0)
+    # stamped with the sim step (its EE pose's stamp); under load the recorder may miss a few at either end
+    assert len(set(pose_stamps) & state_stamps) >= 0.85 * len(poses) - 2, (len(poses), len(state_stamps))
+
 
 def test_replay_keeps_the_recorded_spacing(recorded, tmp_path):
     probe, out = monitor(tmp_path, [t.JOINT_STATES, t.TACTILE_STRAIN], duration=12)

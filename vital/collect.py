@@ -1,6 +1,7 @@
 """`vital collect`: episode bags without DDS, stepping `Lab` in-process with the scripted operator.
 
-Messages are built by vital.lab_messages and written by vital.bags, as in the ROS graph; stamps
+Messages are built by vital.lab_messages and written by vital.bags, as in the ROS graph (with the
+sim-only object poses, as sim_node publishes them and the recorder records them); stamps
 advance 100 ms per step from the wall-clock time the episode started, so a bag made here looks like
 a 10 Hz recording (it is made faster than real time).
 """
@@ -31,13 +32,15 @@ def record_episode(lab: Lab, path: Path, task: str, seed: int, pad: str = "train
     cfg = lab.config
     k = {name: intrinsics(lab.model, name, cfg.height, cfg.width) for name in cfg.cameras}
     writer = bags.EpisodeWriter(path, {"task": task, "seed": seed, "operator": "scripted", "pad": pad,
-                                       "source": "vital collect"})
+                                       "source": "vital collect", **lm.object_facts(task)})
     start_ns = time.time_ns()
 
     def record_and_step(obs: dict, step: int) -> tuple[dict, dict]:
         ns = start_ns + step * STEP_NS
-        goal = operator.act(lab.privileged_state())
-        pairs = lm.state_messages(ns, obs) + lm.goal_messages(ns, goal)
+        truth = lab.privileged_state()
+        objects = lm.object_poses_message(ns, task, truth["objects"])  # before the operator sees it
+        goal = operator.act(truth)
+        pairs = lm.state_messages(ns, obs) + lm.goal_messages(ns, goal) + [objects]
         for name, rgb in obs["images"].items():
             pairs += lm.camera_messages(ns, name, rgb, k[name], raw=False)
         if obs["tactile"] is not None:

@@ -11,6 +11,11 @@ still counts for it; with no new goal the previous one holds).
 Decoding (JPEG, resizing) happens once per bag and preprocessing: the arrays are cached as .npy
 files under a key of the bag's bytes and the preprocessing options, and memory-mapped afterwards.
 A bag that cannot be read is skipped with one line on stderr naming it and the reason.
+
+Object poses (privileged state, ``Preprocessing(objects=True)``) come from the sim-only
+/sim/object_poses topic, aligned like the sensors; a bag without it (a real robot's, or a sim bag
+recorded before the topic existed) is then skipped with that reason. Without ``objects`` the topic
+is not read, and bags with or without it load as before.
 """
 
 from __future__ import annotations
@@ -45,12 +50,16 @@ class Preprocessing:
         image_size: (height, width) the camera images are resized to (INTER_AREA).
         tactile_size: (height, width) the GelSight map is resized to.
         tactile_lag: steps the tactile stream is delayed by (the authors' pipeline: 2; default 0).
+        objects: also decode the task's object poses (the sim-only /sim/object_poses) into
+            ``Episode.objects``; bags without them are skipped. In the cache key only when True, so
+            the keys (and caches) of preprocessing without objects are those of before.
     """
 
     cameras: tuple[str, ...] = CAMERA_NAMES
     image_size: tuple[int, int] = (240, 320)
     tactile_size: tuple[int, int] = (240, 320)
     tactile_lag: int = 0
+    objects: bool = False
 
     def __post_init__(self) -> None:
         unknown = set(self.cameras) - set(CAMERA_NAMES)
@@ -64,13 +73,18 @@ class Preprocessing:
             raise ValueError(f"Preprocessing.tactile_lag must be >= 0, got {self.tactile_lag}")
 
     def key(self) -> str:
-        return json.dumps({"version": CACHE_VERSION, **asdict(self)}, sort_keys=True)
+        options = asdict(self)
+        if not self.objects:
+            del options["objects"]  # keys from before the option existed stay valid
+        return json.dumps({"version": CACHE_VERSION, **options}, sort_keys=True)
 
     @classmethod
     def of(cls, config) -> Preprocessing:
-        """The preprocessing named by a stage's config (its cameras, sizes and tactile lag)."""
+        """The preprocessing named by a stage's config (its cameras, sizes and tactile lag, and its
+        ``objects`` flag where the config has one; False otherwise)."""
         return cls(cameras=tuple(config.cameras), image_size=tuple(config.image_size),
-                   tactile_size=tuple(config.tactile_size), tactile_lag=config.tactile_lag)
+                   tactile_size=tuple(config.tactile_size), tactile_lag=config.tactile_lag,
+                   objects=bool(getattr(config, "objects", False)))
 
 
 @dataclass
@@ -84,9 +98,21 @@ class Episode:
     state: np.ndarray     # (T, 4) float32: EE x, y, z, gripper width
     goal: np.ndarray      # (T, 4) float32: goal x, y, z, width
     from_cache: bool = field(default=False, compare=False)
+    # (T, n_objects, 7) float32: x, y, z, qw, qx, qy, qz in the world frame, one row per name of
+    # ``object_names`` (vital.topics.OBJECT_NAMES); None unless Preprocessing(objects=True)
+    objects: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.state)
+
+    @property
+    def object_names(self) -> tuple[str, ...]:
+        """Names of the rows of ``objects``, from the bag's custom_data (else the task's layout)."""
+        if self.objects is None:
+            return ()
+        if self.facts.get("objects"):
+            return tuple(self.facts["objects"].split(","))
+        return t.OBJECT_NAMES.get(self.facts.get("task"), ())
 
 
 class BagError(Exception):
@@ -106,10 +132,13 @@ def fit(array: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 def decode_bag(path: Path, prep: Preprocessing) -> dict[str, np.ndarray]:
     """Read and align one finished episode bag (no cache)."""
     wanted = {t.EE_POSE, t.GRIPPER_STATES, t.GOAL_POSE, t.GOAL_WIDTH, t.TACTILE_STRAIN,
-              *(t.camera_compressed(c) for c in prep.cameras)}
+              *(t.camera_compressed(c) for c in prep.cameras), *((t.OBJECT_POSES,) if prep.objects else ())}
     streams: dict[str, list] = {topic: [] for topic in wanted}
     for topic, log_ns, message in bags.read_messages(path, wanted):
         streams[topic].append((log_ns, message))
+    if prep.objects and not streams[t.OBJECT_POSES]:
+        raise BagError(f"no object poses ({t.OBJECT_POSES}, sim-only: a real robot's bag or an older sim bag "
+                       f"has none); load it without Preprocessing(objects=True)")
     for topic in (t.EE_POSE, t.GRIPPER_STATES, t.TACTILE_STRAIN, *(t.camera_compressed(c) for c in prep.cameras)):
         if not streams[topic]:
             raise BagError(f"no messages on {topic}")
@@ -143,7 +172,17 @@ def decode_bag(path: Path, prep: Preprocessing) -> dict[str, np.ndarray]:
     if prep.tactile_lag:
         tactile = tactile[np.maximum(np.arange(length) - prep.tactile_lag, 0)]
 
-    return {"images": images, "tactile": tactile, "state": state, "goal": _goals(streams, steps, state)}
+    arrays = {"images": images, "tactile": tactile, "state": state, "goal": _goals(streams, steps, state)}
+    if prep.objects:
+        poses = [msg.pose_array_to_array(m) for m in at_steps(t.OBJECT_POSES)]
+        facts = bags.read_metadata(path).get("custom_data", {})
+        names = facts["objects"].split(",") if facts.get("objects") else t.OBJECT_NAMES.get(facts.get("task"), ())
+        counts = sorted({len(p) for p in poses})
+        if len(counts) != 1 or not counts[0] or (names and counts[0] != len(names)):
+            raise BagError(f"{t.OBJECT_POSES} messages hold {counts} poses: expected {len(names) or 'the same number'}"
+                           f" in each ({','.join(names) or 'no names recorded'})")
+        arrays["objects"] = np.stack(poses).astype(np.float32)
+    return arrays
 
 
 def _goals(streams: dict, steps: np.ndarray, state: np.ndarray) -> np.ndarray:
@@ -189,6 +228,10 @@ def cache_key(path: Path, prep: Preprocessing) -> str:
 ARRAYS = ("images", "tactile", "state", "goal")
 
 
+def _arrays(prep: Preprocessing) -> tuple[str, ...]:
+    return (*ARRAYS, "objects") if prep.objects else ARRAYS
+
+
 def load_episode(path: Path, prep: Preprocessing, cache_dir: Path | None = None) -> Episode:
     """One episode, decoded on first use and memory-mapped from the cache afterwards."""
     path = Path(path)
@@ -200,7 +243,7 @@ def load_episode(path: Path, prep: Preprocessing, cache_dir: Path | None = None)
         tmp = folder.with_name(folder.name + f".tmp{os.getpid()}")
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir(parents=True)
-        for name in ARRAYS:
+        for name in _arrays(prep):
             np.save(tmp / f"{name}.npy", arrays[name])
         (tmp / "done").write_text(json.dumps({"bag": str(path), "preprocessing": json.loads(prep.key())}))
         try:
@@ -209,7 +252,7 @@ def load_episode(path: Path, prep: Preprocessing, cache_dir: Path | None = None)
             if not (folder / "done").is_file():
                 raise
             shutil.rmtree(tmp)
-    arrays = {name: np.load(folder / f"{name}.npy", mmap_mode="r") for name in ARRAYS}
+    arrays = {name: np.load(folder / f"{name}.npy", mmap_mode="r") for name in _arrays(prep)}
     return Episode(name=str(path), facts=facts, from_cache=from_cache, **arrays)
 
 

@@ -46,6 +46,35 @@ def observation_from_messages(messages: dict, cameras: tuple[str, ...] = (), tac
     return obs
 
 
+def object_array(task: str, objects: dict) -> np.ndarray:
+    """``Task.objects()`` as an N x 7 array (x, y, z, qw, qx, qy, qz) in the order of
+    ``topics.OBJECT_NAMES[task]``; a point (3 values) gets the identity orientation."""
+    try:
+        names = t.OBJECT_NAMES[task]
+    except KeyError:
+        raise ValueError(f"no object layout for task {task!r} in vital.topics.OBJECT_NAMES; "
+                         f"known: {', '.join(t.OBJECT_NAMES)}") from None
+    rows = []
+    for name in names:
+        value = np.asarray(objects[name], dtype=np.float64)
+        if value.shape == (3,):
+            value = np.concatenate([value, [1.0, 0.0, 0.0, 0.0]])
+        elif value.shape != (7,):
+            raise ValueError(f"{task} object {name!r}: expected a pose (7) or a point (3), got shape {value.shape}")
+        rows.append(value)
+    return np.stack(rows)
+
+
+def object_poses_message(ns: int, task: str, objects: dict) -> tuple[str, bytes]:
+    """The sim-only /sim/object_poses PoseArray (world frame) of ``Lab.privileged_state()["objects"]``."""
+    return t.OBJECT_POSES, msg.pose_array(ns, t.WORLD_FRAME, object_array(task, objects))
+
+
+def object_facts(task: str) -> dict:
+    """What a sim bag's ``custom_data`` says about its object poses: their names, in order."""
+    return {"objects": ",".join(t.OBJECT_NAMES[task])}
+
+
 def camera_messages(ns: int, camera: str, rgb: np.ndarray, k: np.ndarray, raw: bool = True) -> list[tuple[str, bytes]]:
     """camera_info, JPEG ``image_raw/compressed`` and (``raw``) the rgb8 ``image_raw`` of one camera."""
     frame = t.camera_frame(camera)

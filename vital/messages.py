@@ -60,6 +60,16 @@ def pose_stamped(ns: int, frame_id: str, position, quaternion_xyzw=(1.0, 0.0, 0.
                                           orientation=_T["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw))))
 
 
+def pose_array(ns: int, frame_id: str, poses) -> bytes:
+    """geometry_msgs/PoseArray of an N x 7 array, rows (x, y, z, qw, qx, qy, qz): MuJoCo's order, as
+    ``Task.objects()`` gives poses (ROS's Quaternion fields are named, so the order is only ours)."""
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 7)
+    P, Q = _T["geometry_msgs/msg/Point"], _T["geometry_msgs/msg/Quaternion"]
+    return serialize(_T["geometry_msgs/msg/PoseArray"](header=header(ns, frame_id), poses=[
+        _T["geometry_msgs/msg/Pose"](position=P(x=x, y=y, z=z), orientation=Q(x=qx, y=qy, z=qz, w=qw))
+        for x, y, z, qw, qx, qy, qz in poses.tolist()]))
+
+
 def float64(value: float) -> bytes:
     return serialize(_T["std_msgs/msg/Float64"](data=float(value)))
 
@@ -146,6 +156,13 @@ def compressed_to_array(msg) -> np.ndarray:
 def pose_position(msg) -> np.ndarray:
     p = msg.pose.position
     return np.array([p.x, p.y, p.z])
+
+
+def pose_array_to_array(msg) -> np.ndarray:
+    """N x 7 float64 array of a geometry_msgs/PoseArray, rows (x, y, z, qw, qx, qy, qz) as ``pose_array``."""
+    return np.array([[p.position.x, p.position.y, p.position.z,
+                      p.orientation.w, p.orientation.x, p.orientation.y, p.orientation.z] for p in msg.poses],
+                    dtype=np.float64).reshape(-1, 7)
 
 
 def _jsonable(value):

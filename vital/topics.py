@@ -48,9 +48,27 @@ GOAL_WIDTH = "/franka_gripper/goal_width"
 
 # simulator plumbing (not present on a real robot)
 PHYSICS_STATE = "/sim/physics_state"   # Lab.physics_state() for mirror labs (see vital.lab_messages)
-GROUND_TRUTH = "/sim/ground_truth"     # JSON of Lab.privileged_state() + episode facts
+GROUND_TRUTH = "/sim/ground_truth"     # JSON of Lab.privileged_state() + episode facts (not recorded)
+OBJECT_POSES = "/sim/object_poses"     # PoseArray of the task's objects (recorded; order: OBJECT_NAMES)
 RESET_SERVICE = "/sim/reset"
 CLOCK = "/clock"
+
+#: Topics only the simulator publishes: a real robot's graph, and therefore its bags, has none of
+#: them. Of these only OBJECT_POSES is recorded (privileged state for a state-based baseline);
+#: code that reads it must expect bags without it (vital.dataset skips those when asked for it).
+SIM_ONLY_TOPICS: tuple[str, ...] = (PHYSICS_STATE, GROUND_TRUTH, OBJECT_POSES)
+
+#: The poses on OBJECT_POSES, in this fixed order per task: one geometry_msgs/Pose per name, taken
+#: from ``Task.objects()`` (``Lab.privileged_state()["objects"]``) in the world frame. A pose there
+#: (x, y, z, qw, qx, qy, qz) travels as it is; a point (x, y, z: the plug's tip, the target port's
+#: mouth, the holder's top) travels with the identity orientation. Box half-sizes are left out
+#: (constant per task). The names also go to a sim bag's ``custom_data`` as ``objects``
+#: ("plug,plug_tip,target_port,holder").
+OBJECT_NAMES: dict[str, tuple[str, ...]] = {
+    "usb_plug": ("plug", "plug_tip", "target_port", "holder"),
+    "rect_stack": ("top", "bottom"),
+    "cube_stack": ("top", "bottom"),
+}
 
 # operator and recorder
 TELEOP_EVENTS = "/teleop/episode_event"  # "start" | "success" | "failure" | "discard"
@@ -88,6 +106,7 @@ TYPES: dict[str, str] = {
     GOAL_WIDTH: "std_msgs/msg/Float64",
     PHYSICS_STATE: "std_msgs/msg/Float64MultiArray",
     GROUND_TRUTH: "std_msgs/msg/String",
+    OBJECT_POSES: "geometry_msgs/msg/PoseArray",
     CLOCK: "rosgraph_msgs/msg/Clock",
     TELEOP_EVENTS: "std_msgs/msg/String",
     RECORDER_STATUS: "std_msgs/msg/String",
@@ -110,12 +129,16 @@ QOS: dict[str, Qos] = {
 
 # What an episode bag holds: state, goal, JPEG cameras + camera_info, the lossless tactile map.
 # Raw camera images stay off the bags (JPEG is ~20x smaller); the tactile preview is derivable.
-RECORDED_TOPICS: tuple[str, ...] = (
+ROBOT_RECORDED_TOPICS: tuple[str, ...] = (
     JOINT_STATES, EE_POSE, GRIPPER_STATES, GOAL_POSE, GOAL_WIDTH,
     *(camera_compressed(c) for c in CAMERA_NAMES),
     *(camera_info(c) for c in CAMERA_NAMES),
     TACTILE_STRAIN,
 )
+# ... and in simulation also the object poses (sim-only). This is the recorder's default set and what
+# `vital collect` writes every step; on a real robot nothing publishes OBJECT_POSES, so its bags
+# simply have no such topic.
+RECORDED_TOPICS: tuple[str, ...] = (*ROBOT_RECORDED_TOPICS, OBJECT_POSES)
 
 
 def topic_type(topic: str) -> str:

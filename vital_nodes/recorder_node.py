@@ -6,7 +6,9 @@ services (/recorder/start, /recorder/stop, /recorder/discard) or from the teleop
 /teleop/episode_event ("start", "success" / "failure" stop with that label, "discard"). Episode facts
 (task, seed, pad) come from the first ground truth of the sim received after the start (a start
 pressed on a new episode's first state can reach the recorder before that state does; a different
-task restarts the episode in that task's folder), else from the parameters. A write error (a full
+task restarts the episode in that task's folder), else from the parameters; when the sim-only
+/sim/object_poses is among the recorded topics, that ground truth also names the task's objects in
+the order of their poses (``objects`` in custom_data, vital.topics.OBJECT_NAMES). A write error (a full
 disk) ends the episode with an error; the finished episodes are separate files and stay intact.
 """
 
@@ -19,6 +21,7 @@ from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from vital import bags
+from vital import lab_messages as lm
 from vital import messages as msg
 from vital import topics as t
 
@@ -46,7 +49,8 @@ class RecorderNode(Node):
         # truth) before the "start" they caused, and that before the first goal sent with it
         raw_subscription(self, t.GROUND_TRUTH, self._on_truth)
         raw_subscription(self, t.TELEOP_EVENTS, self._on_event)
-        for topic in p("topics"):
+        self.topics = list(p("topics"))
+        for topic in self.topics:
             t.topic_type(topic)  # ValueError naming an unknown topic
             raw_subscription(self, topic, lambda data, topic=topic: self._on_message(topic, data))
         self.status = raw_publisher(self, t.RECORDER_STATUS)
@@ -112,6 +116,8 @@ class RecorderNode(Node):
     def _on_truth(self, data: bytes) -> None:
         truth = json.loads(msg.deserialize(data, t.TYPES[t.GROUND_TRUTH]).data)
         episode = {"task": truth["task"], "seed": truth["seed"], "pad": truth["pad"]}
+        if t.OBJECT_POSES in self.topics and truth["task"] in t.OBJECT_NAMES:  # a sim bag: name its object poses
+            episode.update(lm.object_facts(truth["task"]))
         if self.writer is None:  # facts of the episode about to be recorded
             self.facts.update(episode)
         elif not self.facts_confirmed:

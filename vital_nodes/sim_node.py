@@ -1,7 +1,8 @@
 """sim_node: the Panda in MuJoCo with the Cartesian impedance controller, as a driver would expose it.
 
 Publishes joint states, EE pose and finger states each 10 Hz step, plus the physics state for the
-camera and GelSight mirrors and the ground truth for the scripted operator. Holds its goal until a
+camera and GelSight mirrors, the ground truth (JSON) for the scripted operator and the task's object
+poses (sim-only /sim/object_poses, a PoseArray that the recorder records). Holds its goal until a
 new one arrives. A goal is an equilibrium pose plus a gripper width. After a success the episode goes
 on for the task's ``record_after_success`` steps (the hand letting go of a stack) before the ground
 truth says done, so a recording ends as `vital collect`'s do; success and reason hold from the outcome.
@@ -84,7 +85,7 @@ class SimNode(Node):
 
         self.lab = Lab(LabConfig(render=False, tactile=False))
         self.out = {topic: raw_publisher(self, topic) for topic in (
-            t.JOINT_STATES, t.EE_POSE, t.GRIPPER_STATES, t.PHYSICS_STATE, t.GROUND_TRUTH, t.CLOCK)}
+            t.JOINT_STATES, t.EE_POSE, t.GRIPPER_STATES, t.PHYSICS_STATE, t.GROUND_TRUTH, t.OBJECT_POSES, t.CLOCK)}
         # goals not yet stepped: real time keeps the latest, lockstep all of them in order
         queue = 1 if self.config.real_time else None
         self.poses: deque[np.ndarray] = deque(maxlen=queue)
@@ -201,10 +202,12 @@ class SimNode(Node):
             self.out[t.CLOCK].publish(msg.clock(ns))
         cfg = self.config
         episode = {"task": cfg.task, "seed": cfg.seed, "pad": cfg.pad, "step": self.info["step"]}
-        pairs = lm.state_messages(ns, self.obs) + [lm.physics_state_message(ns, self.lab.physics_state(), episode)]
+        truth = self.lab.privileged_state()
+        pairs = lm.state_messages(ns, self.obs) + [lm.physics_state_message(ns, self.lab.physics_state(), episode),
+                                                   lm.object_poses_message(ns, self.lab.task.name, truth["objects"])]
         pairs.append((t.GROUND_TRUTH, msg.json_string({
             **episode, "stamp_ns": ns, **{k: self.info[k] for k in ("success", "unrecoverable", "done", "reason")},
-            "state": self.lab.privileged_state()})))
+            "state": truth})))
         for topic, data in pairs:
             self.out[topic].publish(data)
         self.published_at = time.monotonic()
