@@ -188,17 +188,41 @@ def bench_gelsight(task: str = "usb_plug", seed: int = 0, pad: str = "train", on
     }
 
 
-def bench_pretrain(bags, profile: str, steps: int = 10, overrides: list[str] | None = None, cache_dir=None) -> dict:
+def _sync(device) -> None:
+    """Wait for the GPU's queued work, so that a clock reading covers it; nothing on the CPU (the same
+    code path there as before devices)."""
+    if device.type == "cuda":
+        import torch
+
+        torch.cuda.synchronize(device)
+
+
+def _device_facts(device) -> dict:
+    """Where a benchmark ran: the device, the GPU's name, peak GPU memory (MiB; None on the CPU)."""
+    import torch
+
+    from .device import peak_memory_mb
+
+    return {"device": str(device), "gpu": torch.cuda.get_device_name(device) if device.type == "cuda" else None,
+            "peak_gpu_memory_mb": peak_memory_mb(device)}
+
+
+def bench_pretrain(bags, profile: str, steps: int = 10, overrides: list[str] | None = None, cache_dir=None,
+                   device: str = "auto") -> dict:
     """Pretraining throughput (images/s through both encoders, forward + backward + step), peak
     resident memory, and how fast the cached dataset serves samples (one timestep of all cameras
-    + tactile + position = one sample)."""
+    + tactile + position = one sample). On ``device`` (auto|cpu|cuda|cuda:N): the step is the
+    pretraining loop's (autocast, fp32 loss, scaled backward), batches copied to the device before
+    the clock starts and the GPU synchronised around each timed step; ``peak_gpu_memory_mb`` on CUDA."""
     import resource
 
     import torch
 
     from .dataset import Preprocessing, load_episodes, normalisation_stats
-    from .pretrain import Normaliser, build_model, contrastive_loss, gather, make_config, step_picks
+    from .device import grad_scaler, resolve_device, to_device
+    from .pretrain import Normaliser, build_model, gather, make_config, pretrain_step, step_batch, step_picks
 
+    device = resolve_device(device)
     config = make_config(profile, overrides)
     if config.threads:
         torch.set_num_threads(config.threads)
@@ -213,16 +237,16 @@ def bench_pretrain(bags, profile: str, steps: int = 10, overrides: list[str] | N
         samples += sum(len(steps) for _, steps in picks)
     loader_rate = samples / (time.perf_counter() - start)
 
-    model = build_model(config)
+    model = build_model(config).to(device)
     optimiser = torch.optim.Adam(model.parameters(), lr=config.lr_encoder)
+    scaler = grad_scaler(device)
     timings = []
     for step in range(steps + 1):
-        batch = gather(episodes, step_picks(config, episodes, step), norm)
+        batch = to_device(step_batch(config, episodes, norm, step), device)
+        _sync(device)
         begin = time.perf_counter()
-        loss = contrastive_loss(*model(*batch), config.temperature)
-        optimiser.zero_grad()
-        loss.backward()
-        optimiser.step()
+        pretrain_step(model, optimiser, scaler, batch, config, device)  # on the CPU: no autocast, no scaling
+        _sync(device)
         timings.append(time.perf_counter() - begin)
     per_step = float(np.mean(timings[1:]))  # the first step warms up
     images = config.episodes_per_step * config.n_samples * (len(config.cameras) + 1)
@@ -231,74 +255,118 @@ def bench_pretrain(bags, profile: str, steps: int = 10, overrides: list[str] | N
         "cameras": len(config.cameras), "images_per_step": images, "threads": torch.get_num_threads(),
         "seconds_per_step": per_step, "images_per_second": images / per_step,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-        "loader_samples_per_second": loader_rate,
+        "loader_samples_per_second": loader_rate, **_device_facts(device),
     }
 
 
 def bench_train(bags, policy_name: str, profile: str, modality: str = "visuotactile", steps: int = 5,
-                encoders: str | None = None, overrides: list[str] | None = None, cache_dir=None) -> dict:
+                encoders: str | None = None, overrides: list[str] | None = None, cache_dir=None,
+                device: str = "auto") -> dict:
     """Where a training step's time goes, and the process's peak memory.
 
     Stages (ms per step, mean over ``steps`` after one warm-up step): data (sampling + batch
-    tensors), encoders_forward / encoders_backward (every ResNet-18, timed by module hooks),
-    head_forward / head_backward (the rest: ACT's transformer and CVAE, DP's UNet; losses and
-    normalisation), optimiser (gradient clipping + AdamW step)."""
+    tensors, and on a GPU the copy to it), encoders_forward / encoders_backward (every ResNet-18,
+    timed by module hooks), head_forward / head_backward (the rest: ACT's transformer and CVAE, DP's
+    UNet; losses and normalisation), optimiser (gradient clipping + AdamW step). The step is
+    `vital.train.train_step` (autocast and loss scaling on CUDA) on ``device`` (auto|cpu|cuda|cuda:N).
+
+    On CUDA every stage boundary, hooks included, synchronises the GPU so that the split is honest;
+    those waits slow the step, so ``loop_samples_per_second`` also gives the training loop's own
+    rate over as many steps (`vital.loader` batches, no hooks, synchronised only at the ends).
+    On the CPU nothing synchronises, the hooks cost nothing measurable, and that figure is None."""
     import resource
 
     import torch
 
-    from .train import make_config, random_picks, setup, windows
+    from .device import grad_scaler, resolve_device, to_device
+    from .loader import step_loader
+    from .train import make_config, setup, train_batch, train_step
 
+    device = resolve_device(device)
     config = make_config(policy_name, profile, modality, encoders, overrides)
     if config.threads:
         torch.set_num_threads(config.threads)
-    policy, optimiser, episodes, _ = setup(policy_name, bags, config, cache_dir)
+    policy, optimiser, episodes, _ = setup(policy_name, bags, config, cache_dir, device)
+    scaler = grad_scaler(device)
     policy.train()
+
+    def sync() -> None:
+        _sync(device)
+
     # Encoder forward: module hooks. Encoder backward: from the gradient reaching an encoder's
     # output to the last gradient accumulated into its parameters (intervals merged, as DP's
     # per-camera encoders may interleave).
-    forward_time, backward_spans, started = [0.0], [], {}
+    forward_time, backward_spans, started, hooks = [0.0], [], {}, []
 
     def instrument(encoder) -> None:
         span: list[float] = []  # this encoder's backward interval in the current step
 
         def before(module, inputs):
+            sync()
             started[module] = time.perf_counter()
 
         def after(module, inputs, output):
+            sync()
             forward_time[0] += time.perf_counter() - started[module]
             if output.requires_grad:
                 span[:] = [0.0, 0.0]
                 backward_spans.append(span)
-                output.register_hook(lambda grad: span.__setitem__(0, time.perf_counter()))
+                output.register_hook(lambda grad: mark(0))
 
-        encoder.register_forward_pre_hook(before)
-        encoder.register_forward_hook(after)
+        def mark(end: int) -> None:
+            sync()
+            span[end] = time.perf_counter()
+
+        hooks.append(encoder.register_forward_pre_hook(before))
+        hooks.append(encoder.register_forward_hook(after))
         for p in (p for p in encoder.parameters() if p.requires_grad):
-            p.register_post_accumulate_grad_hook(lambda p: span.__setitem__(1, time.perf_counter()))
+            hooks.append(p.register_post_accumulate_grad_hook(lambda p: mark(1)))
 
     for encoder in [*policy.vision_encoders(), getattr(policy, "tactile_encoder", None)]:
         if encoder is not None:
             instrument(encoder)
+
+    marks: dict[str, float] = {}
+
+    def forward(batch):  # the model train_step calls: the policy, with the end of the forward pass marked
+        out = policy(batch)
+        sync()
+        marks["forward"] = time.perf_counter()
+        return out
+
+    class MarkingScaler:
+        """train_step's loss scaler, marking the end of the backward pass (train_step unscales
+        right after it)."""
+
+        def scale(self, loss):
+            return scaler.scale(loss)
+
+        def unscale_(self, optimiser):
+            sync()
+            marks["backward"] = time.perf_counter()
+            scaler.unscale_(optimiser)
+
+        def step(self, optimiser):
+            scaler.step(optimiser)
+
+        def update(self):
+            scaler.update()
 
     stages = {k: [] for k in ("data", "encoders_forward", "head_forward", "encoders_backward", "head_backward",
                               "optimiser")}
     for step in range(steps + 1):
         forward_time[0] = 0.0
         backward_spans.clear()
+        sync()
         t0 = time.perf_counter()
-        batch = windows(episodes, random_picks(episodes, config.batch_size, np.random.default_rng(step)), config)
+        batch = to_device(train_batch(episodes, config, step), device)
+        sync()
         t1 = time.perf_counter()
-        loss, _ = policy(batch)
-        t2 = time.perf_counter()
-        forward_encoders = forward_time[0]
-        optimiser.zero_grad(set_to_none=True)
-        loss.backward()
-        t3 = time.perf_counter()
-        backward_encoders = _union_length(backward_spans)
-        torch.nn.utils.clip_grad_norm_(policy.parameters(), 10.0)
-        optimiser.step()
+        train_step(forward, policy, optimiser, MarkingScaler(), batch, device)
+        sync()
         t4 = time.perf_counter()
+        t2, t3 = marks["forward"], marks["backward"]
+        forward_encoders, backward_encoders = forward_time[0], _union_length(backward_spans)
         if step == 0:
             continue  # warm-up
         for key, value in (("data", t1 - t0), ("encoders_forward", forward_encoders),
@@ -307,14 +375,28 @@ def bench_train(bags, policy_name: str, profile: str, modality: str = "visuotact
             stages[key].append(1000 * value)
     ms = {k: float(np.mean(v)) for k, v in stages.items()}
     total = sum(ms.values())
+
+    loop_rate = None
+    if device.type == "cuda" and steps:
+        for hook in hooks:
+            hook.remove()
+        loop = range(steps + 1, 2 * steps + 2)  # fresh batches; the first step after the hooks warms up
+        for step, batch in zip(loop, step_loader(lambda s: train_batch(episodes, config, s), loop, device)):
+            if step == loop.start + 1:
+                sync()
+                begin = time.perf_counter()
+            train_step(policy, policy, optimiser, scaler, batch, device)
+        sync()
+        loop_rate = config.batch_size * steps / (time.perf_counter() - begin)
     return {"policy": policy_name, "profile": profile, "modality": modality, "batch_size": config.batch_size,
             "image_size": list(config.image_size), "cameras": len(config.cameras),
             "threads": torch.get_num_threads(), "steps": steps, "ms_per_step": total,
             "samples_per_second": 1000 * config.batch_size / total, "stages_ms": ms,
             "stages_share": {k: v / total for k, v in ms.items()},
+            "loop_samples_per_second": loop_rate,
             "parameters": sum(p.numel() for p in policy.parameters()),
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-            "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "default")}
+            "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "default"), **_device_facts(device)}
 
 
 def _union_length(spans: list[list[float]]) -> float:
@@ -344,22 +426,28 @@ def _lab_in_real_time(stop, task: str = "usb_plug") -> None:
             seed += 1
 
 
-def bench_policy(path, steps: int = 60, threads: int = 1, task: str = "usb_plug", plan_ahead: int = 0) -> dict:
+def bench_policy(path, steps: int = 60, threads: int = 1, task: str = "usb_plug", plan_ahead: int = 0,
+                 device: str = "auto") -> dict:
     """Inference latency of ``policy.select_action`` per 10 Hz control step on live lab
     observations: alone, and beside the lab running in real time in another process (the load
     policy_node shares the machine with: physics, six cameras, GelSight). The top-level p50_ms /
     p95_ms are the latter, the deployment case. With ``plan_ahead`` (ticks) chunks are planned
     ahead on a worker thread as policy_node does (`ChunkQueue`), the steps are paced at 10 Hz so
     that the worker has the time between them, and the plans' own durations and how many were
-    late (a tick had to wait for one) are reported too."""
+    late (a tick had to wait for one) are reported too. The policy runs on ``device``
+    (auto|cpu|cuda|cuda:N); on CUDA the GPU is synchronised around each timed call (but not around a
+    tick when planning ahead, where that would wait for the worker's plan outside the clock) and
+    ``peak_gpu_memory_mb`` is reported."""
     import multiprocessing
 
     import torch
 
+    from .device import resolve_device
     from .train import load_policy
 
+    device = resolve_device(device)
     torch.set_num_threads(threads)
-    policy = load_policy(path)
+    policy = load_policy(path, device=device)
     cfg = policy.config
     if plan_ahead:
         policy.plan_ahead(plan_ahead, background=True)
@@ -369,6 +457,7 @@ def bench_policy(path, steps: int = 60, threads: int = 1, task: str = "usb_plug"
     def timed_predict_chunk(batch):
         start = time.perf_counter()
         chunk = predict_chunk(batch)
+        _sync(device)
         plan_ms.append(1000 * (time.perf_counter() - start))
         return chunk
 
@@ -382,8 +471,12 @@ def bench_policy(path, steps: int = 60, threads: int = 1, task: str = "usb_plug"
             obs = lab.reset(task, 0)
             policy.reset()
             for _ in range(steps + 1):
+                if not plan_ahead:
+                    _sync(device)
                 start = time.perf_counter()
                 goal = policy.select_action(obs)
+                if not plan_ahead:
+                    _sync(device)
                 times.append(1000 * (time.perf_counter() - start))
                 obs, info = lab.step(goal)
                 if info["done"]:
@@ -414,4 +507,4 @@ def bench_policy(path, steps: int = 60, threads: int = 1, task: str = "usb_plug"
         load.join(30)
     return {"policy": policy.name, "modality": cfg.modality, "threads": threads, "steps": steps,
             "plan_ahead": plan_ahead, "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "default"), **beside,
-            "alone": alone, "beside_lab": beside}
+            "alone": alone, "beside_lab": beside, **_device_facts(device)}

@@ -105,7 +105,8 @@ def _cmd_pretrain(args: argparse.Namespace) -> int:
     if args.init_weights:
         overrides.append(f"init_weights={args.init_weights}")
     metrics = pretrain(Path(args.bags), make_config(args.profile, overrides), Path(args.out),
-                       cache_dir=Path(args.cache) if args.cache else None)
+                       cache_dir=Path(args.cache) if args.cache else None, device=args.device,
+                       loader_workers=args.loader_workers)
     if _first_process():
         print(f"retrieval top-1 (tactile -> camera among {1 / metrics['chance']:.0f}): "
               f"{metrics['retrieval_top1_before']:.3f} before, {metrics['retrieval_top1_after']:.3f} after; "
@@ -125,7 +126,7 @@ def _cmd_bench_pretrain(args: argparse.Namespace) -> int:
     from .bench import bench_pretrain
 
     _print_json(bench_pretrain(Path(args.bags), args.profile, steps=args.steps, overrides=args.set,
-                               cache_dir=Path(args.cache) if args.cache else None))
+                               cache_dir=Path(args.cache) if args.cache else None, device=args.device))
     return 0
 
 
@@ -136,11 +137,31 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if args.steps is not None:
         overrides.append(f"steps={args.steps}")
     config = make_config(args.policy, args.profile, args.modality, args.encoders, overrides)
-    metrics = train(args.policy, Path(args.bags), config, Path(args.out), cache_dir=Path(args.cache) if args.cache else None)
+    rollouts = None
+    if args.eval_every:
+        from .curves import RolloutCheck
+
+        task = args.eval_task or _recorded_task(Path(args.bags), config, args.cache)
+        rollouts = RolloutCheck(task=task, every=args.eval_every, trials=args.eval_trials, noise=args.eval_noise,
+                                pad=args.eval_pad, workers=args.eval_workers)
+    metrics = train(args.policy, Path(args.bags), config, Path(args.out), cache_dir=Path(args.cache) if args.cache else None,
+                    device=args.device, rollouts=rollouts, loader_workers=args.loader_workers,
+                    tensorboard=not args.no_tensorboard, keep_snapshots=args.keep_snapshots)
     if _first_process():
-        print(f"{args.policy} ({args.modality}): best validation loss {metrics.get('best_val_loss', float('nan')):.4f} "
-              f"at step {metrics.get('best_step')}; checkpoint {args.out}")
+        if rollouts is not None:
+            print(f"{args.policy} ({args.modality}): best rollout success {metrics.get('best_success_rate', 0.0):.2f} "
+                  f"at step {metrics.get('best_step')}; checkpoint {args.out}, curve {metrics.get('curve')}")
+        else:
+            print(f"{args.policy} ({args.modality}): best validation loss {metrics.get('best_val_loss', float('nan')):.4f} "
+                  f"at step {metrics.get('best_step')}; checkpoint {args.out}")
     return 0
+
+
+def _recorded_task(bags: Path, config, cache) -> str:
+    from .dataset import Preprocessing, load_episodes
+    from .train import recorded_task
+
+    return recorded_task(load_episodes(bags, Preprocessing.of(config), Path(cache) if cache else None))
 
 
 def _cmd_bench_train(args: argparse.Namespace) -> int:
@@ -148,13 +169,16 @@ def _cmd_bench_train(args: argparse.Namespace) -> int:
 
     result = bench_train(Path(args.bags), args.policy, args.profile, args.modality, steps=args.steps,
                          encoders=None if args.encoders == "none" else args.encoders, overrides=args.set,
-                         cache_dir=Path(args.cache) if args.cache else None)
+                         cache_dir=Path(args.cache) if args.cache else None, device=args.device)
     if args.json:
         _print_json(result)
     else:
         stages = ", ".join(f"{k} {v:.0f} ms" for k, v in result["stages_ms"].items())
-        print(f"{args.policy} {args.profile}: {result['ms_per_step']:.0f} ms per step ({stages}); "
-              f"{result['samples_per_second']:.1f} samples/s, peak RSS {result['peak_rss_mb']:.0f} MB; "
+        gpu = "" if result["loop_samples_per_second"] is None else (
+            f" (training loop {result['loop_samples_per_second']:.1f})")
+        gpu += "" if result["peak_gpu_memory_mb"] is None else f", peak GPU memory {result['peak_gpu_memory_mb']:.0f} MiB"
+        print(f"{args.policy} {args.profile} on {result['device']}: {result['ms_per_step']:.0f} ms per step ({stages}); "
+              f"{result['samples_per_second']:.1f} samples/s{gpu}, peak RSS {result['peak_rss_mb']:.0f} MB; "
               f"OpenMP waits {result['omp_wait_policy']}")
     return 0
 
@@ -162,11 +186,13 @@ def _cmd_bench_train(args: argparse.Namespace) -> int:
 def _cmd_bench_policy(args: argparse.Namespace) -> int:
     from .bench import bench_policy
 
-    result = bench_policy(Path(args.policy), steps=args.steps, threads=args.threads, plan_ahead=args.plan_ahead)
+    result = bench_policy(Path(args.policy), steps=args.steps, threads=args.threads, plan_ahead=args.plan_ahead,
+                          device=args.device)
     if args.json:
         _print_json(result)
     else:
-        print(f"{result['policy']} ({result['modality']}): p50 {result['p50_ms']:.1f} ms, p95 {result['p95_ms']:.1f} ms per step")
+        print(f"{result['policy']} ({result['modality']}) on {result['device']}: p50 {result['p50_ms']:.1f} ms, "
+              f"p95 {result['p95_ms']:.1f} ms per step")
     return 0
 
 
@@ -180,7 +206,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     result = evaluate(Path(args.policy), args.task, trials=args.trials, noise=args.noise, pad=args.pad,
                       first_seed=args.first_seed, workers=args.workers,
                       video_dir=Path(args.video) if args.video else None, video_seeds=video_seeds,
-                      plan_ahead=args.plan_ahead)
+                      plan_ahead=args.plan_ahead, device=args.device)
     if args.json:
         _print_json(result)
     else:
@@ -210,13 +236,21 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
                         pad=args.pad, max_steps=args.max_steps, workers=args.workers, grid=grid,
                         pretrain_overrides=args.pretrain_set, train_overrides=args.train_set,
                         cache_dir=Path(args.cache) if args.cache else None, video=not args.no_video,
-                        command=command)
+                        command=command, device=args.device, eval_every=args.eval_every, eval_trials=args.eval_trials)
     for name, result in results.items():
         low, high = result["wilson_95"]
         print(f"{name:28s} success {result['success_rate']:.2f} [{low:.2f}, {high:.2f}], "
               f"strain median {result['strain_median']:.3f} px")
     print(f"report: {Path(args.docs) / f'{args.task}_{args.profile}.md'}")
     return 0
+
+
+def _add_device(parser, loader: bool = False) -> None:
+    parser.add_argument("--device", default="auto", metavar="auto|cpu|cuda|cuda:N",
+                        help="where to run (default auto: CUDA when available, else the CPU)")
+    if loader:
+        parser.add_argument("--loader-workers", type=int, metavar="N",
+                            help="DataLoader worker processes (default: 0 on the CPU, up to 8 on CUDA)")
 
 
 def _add_learning_commands(sub, bench_sub) -> None:
@@ -228,6 +262,7 @@ def _add_learning_commands(sub, bench_sub) -> None:
     pre.add_argument("--init-weights", help="torchvision resnet18 state dict to initialise both encoders")
     pre.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any profile value (repeatable)")
     pre.add_argument("--cache", help="episode cache folder (default: $VITAL_CACHE or ~/.cache/vital)")
+    _add_device(pre, loader=True)
     pre.set_defaults(func=_cmd_pretrain, trains=True)
 
     tsne = sub.add_parser("tsne", help="t-SNE of a validation demo's latents before and after pretraining")
@@ -249,6 +284,18 @@ def _add_learning_commands(sub, bench_sub) -> None:
     tr.add_argument("--steps", type=int)
     tr.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any profile value (repeatable)")
     tr.add_argument("--cache")
+    _add_device(tr, loader=True)
+    tr.add_argument("--eval-every", type=int, metavar="N",
+                    help="roll the policy out in the lab every N steps (and at the end); keep the checkpoint with "
+                    "the highest success; curve in OUT.curve.csv / .png")
+    tr.add_argument("--eval-trials", type=int, default=20, metavar="K", help="trials per rollout check (default: 20)")
+    tr.add_argument("--eval-task", type=_task, help="task to roll out in (default: the one the bags record)")
+    tr.add_argument("--eval-noise", type=float, default=0.0025, help="goal noise std (m) of the checks (paper: 0.0025)")
+    tr.add_argument("--eval-pad", choices=["train", "test"], default="test")
+    tr.add_argument("--eval-workers", type=int, default=2, help="rollout worker processes")
+    tr.add_argument("--keep-snapshots", action="store_true",
+                    help="keep every rolled-out checkpoint (OUT stem.stepNNNNNNN.pt), not only the best")
+    tr.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard event files (OUT.tb/)")
     tr.set_defaults(func=_cmd_train, trains=True)
 
     ev = sub.add_parser("eval", help="success rate of a trained policy in the lab (the paper's protocol)")
@@ -264,7 +311,12 @@ def _add_learning_commands(sub, bench_sub) -> None:
     ev.add_argument("--plan-ahead", type=int, default=0, metavar="TICKS",
                     help="plan queued chunks (DP) this many ticks ahead, as policy_node does (its default: 2)")
     ev.add_argument("--json", action="store_true")
+    _add_device(ev)
     ev.set_defaults(func=_cmd_eval)
+
+    from .curves import add_curve_parser
+
+    add_curve_parser(sub)
 
     rep = sub.add_parser("reproduce", help="the paper's grid for one task: demos, pretraining, ACT + DP x "
                          "modalities x encoders, evaluation, docs/results/<task>_<profile>.md (resumable)")
@@ -289,6 +341,11 @@ def _add_learning_commands(sub, bench_sub) -> None:
     rep.add_argument("--no-video", action="store_true", help="do not film the first trial of each cell")
     rep.add_argument("--report-only", action="store_true", help="rewrite the report from the finished cells; run nothing")
     rep.add_argument("--cache")
+    rep.add_argument("--eval-every", type=int, metavar="N",
+                     help="rollout checks every N training steps, the kept checkpoint being the most successful "
+                     "(default: a quarter of the steps; 0: none, keep the lowest validation loss)")
+    rep.add_argument("--eval-trials", type=int, default=10, metavar="K", help="trials per rollout check (default: 10)")
+    _add_device(rep)
     rep.set_defaults(func=_cmd_reproduce, trains=True)
 
     pol = bench_sub.add_parser("policy", help="inference latency per control step of a trained policy")
@@ -298,6 +355,7 @@ def _add_learning_commands(sub, bench_sub) -> None:
     pol.add_argument("--plan-ahead", type=int, default=0,
                      help="plan queued chunks this many ticks ahead on a worker thread, as policy_node does")
     pol.add_argument("--json", action="store_true")
+    _add_device(pol)
     pol.set_defaults(func=_cmd_bench_policy)
 
     btr = bench_sub.add_parser("train", help="a policy's training step split into stages, samples/s, peak memory")
@@ -310,6 +368,7 @@ def _add_learning_commands(sub, bench_sub) -> None:
     btr.add_argument("--set", action="append", metavar="KEY=VALUE")
     btr.add_argument("--cache")
     btr.add_argument("--json", action="store_true")
+    _add_device(btr)
     btr.set_defaults(func=_cmd_bench_train, trains=True)
 
     bench = bench_sub.add_parser("pretrain", help="pretraining images/s, peak memory, dataloader samples/s")
@@ -318,6 +377,8 @@ def _add_learning_commands(sub, bench_sub) -> None:
     bench.add_argument("--steps", type=int, default=10)
     bench.add_argument("--set", action="append", metavar="KEY=VALUE")
     bench.add_argument("--cache")
+    bench.add_argument("--json", action="store_true", help="accepted for symmetry: the output is always one JSON object")
+    _add_device(bench)
     bench.set_defaults(func=_cmd_bench_pretrain, trains=True)
 
 

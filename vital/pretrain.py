@@ -268,6 +268,20 @@ def step_batch(config: PretrainConfig, episodes: list[Episode], norm: Normaliser
     return {"images": images, "tactile": tactile, "position": position}
 
 
+def pretrain_step(model, optimiser, scaler, batch: dict, config: PretrainConfig, device: torch.device) -> torch.Tensor:
+    """One optimisation step of ``model`` (the `VitalModel` or its DDP wrapper) on a `step_batch`:
+    the encoders under autocast, the loss in fp32, a scaled backward and Adam's step. Returns the loss."""
+    batch = to_device(batch, device)
+    with autocast(device):
+        vision, touch = model(batch["images"], batch["tactile"], batch["position"])
+    loss = contrastive_loss(vision.float(), touch.float(), config.temperature)
+    optimiser.zero_grad(set_to_none=True)
+    scaler.scale(loss).backward()
+    scaler.step(optimiser)
+    scaler.update()
+    return loss
+
+
 def pretrain(bags: Path, config: PretrainConfig, out: Path, cache_dir: Path | None = None,
              progress: bool = True, log=print, device: str | torch.device = "auto",
              loader_workers: int | None = None) -> dict:
@@ -320,14 +334,7 @@ def pretrain(bags: Path, config: PretrainConfig, out: Path, cache_dir: Path | No
     bar = tqdm(steps, initial=start, total=config.steps, desc="pretrain", disable=not progress or dist.rank != 0)
     started = time.perf_counter()
     for step, batch in zip(bar, batches):
-        batch = to_device(batch, device)
-        with autocast(device):
-            vision, touch = wrapped(batch["images"], batch["tactile"], batch["position"])
-        loss = contrastive_loss(vision.float(), touch.float(), config.temperature)
-        optimiser.zero_grad(set_to_none=True)
-        scaler.scale(loss).backward()
-        scaler.step(optimiser)
-        scaler.update()
+        loss = pretrain_step(wrapped, optimiser, scaler, batch, config, device)
         loss_value = dist.mean(loss.item())
         if step == 0:
             metrics["first_step_loss"] = loss_value
