@@ -15,8 +15,9 @@ from diffusers import DDPMScheduler
 
 from sim_bridge import Lab, LabConfig
 from vital.dataset import Preprocessing, load_episodes
-from vital.policies import MODALITIES, POLICIES
+from vital.policies import POLICIES
 from vital.policies.act.modeling_act import TemporalEnsembler
+from vital.policies.base import PAPER_MODALITIES as MODALITIES
 from vital.policies.diffusion.modeling_diffusion import make_scheduler
 from vital.train import load_policy, make_config, policy_stats, save_policy, train, windows
 
@@ -269,3 +270,33 @@ def test_ddp_training_keeps_both_processes_in_step(name, small_bags, tmp_path):
     assert len(outputs) == 2 and all(len(r) == 1 for r in reported), reported
     assert reported[0] == reported[1]
     assert load_policy(tmp_path / "policy.pt", "visuotactile").name == name
+
+
+@pytest.mark.parametrize("name", list(POLICIES))
+def test_state_modality_reads_the_objects_trains_and_acts_in_the_lab(name, small_bags, tmp_path):
+    """The privileged-state baseline: EE, gripper and the objects' poses (/sim/object_poses), no
+    encoders. It trains from sim bags, its chunks depend on the objects, it rolls out in the lab, and
+    an observation without the poses is a named error."""
+    from vital.evaluate import evaluate
+
+    config = make_config(name, "cpu", "state", overrides=TINY[name] + ["steps=2", "val_every=2", "val_samples=4"])
+    assert Preprocessing.of(config).objects
+    metrics = train(name, small_bags, config, tmp_path / "state.pt", cache_dir=tmp_path / "cache", progress=False,
+                    log=lambda *a: None)
+    assert math.isfinite(metrics["val_loss"])
+    policy = load_policy(tmp_path / "state.pt", "state")
+    assert not policy.vision_encoders() and not hasattr(policy, "tactile_encoder")
+    assert len(policy.stats["objects"]["mean"]) == 4 * 7  # usb_plug: plug, plug tip, target port, holder
+
+    episode = load_episodes(small_bags, Preprocessing.of(config), tmp_path / "cache")[0]
+    batch = windows([episode], [(0, 40)], config)
+    moved = {**batch, "objects": batch["objects"] + 0.05}
+    torch.manual_seed(0)
+    chunk = policy.predict_chunk(batch)
+    torch.manual_seed(0)
+    assert not torch.allclose(chunk, policy.predict_chunk(moved))
+
+    result = evaluate(tmp_path / "state.pt", "usb_plug", trials=1, workers=1, max_steps=5)
+    assert result["trials"] == 1 and result["modality"] == "state"
+    with pytest.raises(ValueError, match="needs the objects' poses"):
+        policy.select_action({"ee_pos": np.zeros(3), "gripper_width": 0.04})

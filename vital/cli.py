@@ -277,7 +277,8 @@ def _add_learning_commands(sub, bench_sub) -> None:
     tr = sub.add_parser("train", help="train ACT or Diffusion Policy on episode bags")
     tr.add_argument("policy", choices=["act", "diffusion"])
     tr.add_argument("--bags", required=True)
-    tr.add_argument("--modality", choices=["vision", "visuotactile", "tactile"], required=True)
+    tr.add_argument("--modality", choices=["vision", "visuotactile", "tactile", "state"], required=True,
+                    help="state: EE, gripper and the objects' poses (sim-only baseline, no images)")
     tr.add_argument("--encoders", default="none", help="a `vital pretrain` file, or none for random encoders")
     tr.add_argument("--profile", choices=["cpu", "paper"], default="cpu")
     tr.add_argument("--out", required=True, help="best checkpoint (the resume state and a CSV log go beside it)")
@@ -362,7 +363,7 @@ def _add_learning_commands(sub, bench_sub) -> None:
     btr.add_argument("policy", choices=["act", "diffusion"])
     btr.add_argument("--bags", required=True)
     btr.add_argument("--profile", choices=["cpu", "paper"], default="cpu")
-    btr.add_argument("--modality", choices=["vision", "visuotactile", "tactile"], default="visuotactile")
+    btr.add_argument("--modality", choices=["vision", "visuotactile", "tactile", "state"], default="visuotactile")
     btr.add_argument("--encoders", default="none")
     btr.add_argument("--steps", type=int, default=5, help="timed steps (after one warm-up step)")
     btr.add_argument("--set", action="append", metavar="KEY=VALUE")

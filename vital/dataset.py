@@ -310,9 +310,12 @@ def normalisation_stats(episodes: list[Episode], max_frames: int = 2000, seed: i
     chunks = [picks[k:k + 64] for k in range(0, len(picks), 64)]
     images = (np.stack([e.images[i] for e, i in chunk]) for chunk in chunks)
     tactile = (np.stack([e.tactile[i] for e, i in chunk]) for chunk in chunks)
-    return {"image": _channel_stats(images, scale=1 / 255.0), "tactile": _channel_stats(tactile),
-            "state": _channel_stats([np.concatenate([e.state for e in episodes])]),
-            "goal": _channel_stats([np.concatenate([e.goal for e in episodes])])}
+    stats = {"image": _channel_stats(images, scale=1 / 255.0), "tactile": _channel_stats(tactile),
+             "state": _channel_stats([np.concatenate([e.state for e in episodes])]),
+             "goal": _channel_stats([np.concatenate([e.goal for e in episodes])])}
+    if all(e.objects is not None for e in episodes):  # loaded with Preprocessing(objects=True)
+        stats["objects"] = _channel_stats([np.concatenate([e.objects.reshape(len(e), -1) for e in episodes])])
+    return stats
 
 
 def _channel_stats(arrays, scale: float = 1.0) -> dict[str, list[float]]:

@@ -38,7 +38,8 @@ class BasicBlock(nn.Module):
         identity = x if self.downsample is None else self.downsample(x)
         out = self.relu(self.bn1(self.conv1(x)))
         out = self.bn2(self.conv2(out))
-        return self.relu(out + identity)
+        out += identity  # in place: GroupNorm's backward does not read its output
+        return self.relu(out)
 
 
 class ResNet18(nn.Module):
@@ -62,8 +63,15 @@ class ResNet18(nn.Module):
                 nn.init.zeros_(block.bn2.weight)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.device.type == "cpu" and not self._records_graph(x):
+            # forward only (inference, or a frozen encoder in training): oneDNN's channels-last kernels are faster
+            # on the CPU there (max pooling about 10x), while training is faster in the default layout
+            x = x.contiguous(memory_format=torch.channels_last)
         x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
         return self.layer4(self.layer3(self.layer2(self.layer1(x))))
+
+    def _records_graph(self, x: torch.Tensor) -> bool:
+        return torch.is_grad_enabled() and (x.requires_grad or any(p.requires_grad for p in self.parameters()))
 
 
 def load_torchvision_weights(encoder: ResNet18, state_dict_or_file) -> list[str]:

@@ -109,6 +109,7 @@ def run_trial(policy_path: str, task: str, seed: int, noise: float = 0.0025, pad
 
     from sim_bridge import Lab, LabConfig
 
+    from .lab_messages import object_array
     from .messages import as_recorded
     from .train import load_policy
 
@@ -127,6 +128,8 @@ def run_trial(policy_path: str, task: str, seed: int, noise: float = 0.0025, pad
             while not info["done"]:
                 if cfg.uses_vision:  # the cameras as recorded: training data and policy_node see JPEG
                     obs = {**obs, "images": {name: as_recorded(rgb) for name, rgb in obs["images"].items()}}
+                if cfg.objects:  # as /sim/object_poses carries them
+                    obs = {**obs, "objects": object_array(task, lab.privileged_state()["objects"])}
                 goal = np.array(policy.select_action(obs), dtype=float)
                 goal[:3] += rng.normal(0.0, noise, 3) if noise > 0 else 0.0
                 obs, info = lab.step(goal)

@@ -33,16 +33,20 @@ def goal_from_messages(pose, width: float) -> np.ndarray:
     return np.array([*msg.pose_position(pose), width])
 
 
-def observation_from_messages(messages: dict, cameras: tuple[str, ...] = (), tactile: bool = False) -> dict:
+def observation_from_messages(messages: dict, cameras: tuple[str, ...] = (), tactile: bool = False,
+                              objects: bool = False) -> dict:
     """A policy's observation, as ``Lab.observe`` gives it, from deserialised messages keyed by topic:
     "ee_pos" and "gripper_width" from the EE pose and finger states, "images" of ``cameras`` from
-    their JPEG streams and, with ``tactile``, "tactile" from the strain map."""
+    their JPEG streams, with ``tactile`` "tactile" from the strain map and with ``objects``
+    "objects" (N x 7) from the sim-only object poses."""
     obs = {"ee_pos": msg.pose_position(messages[t.EE_POSE]),
            "gripper_width": float(np.sum(messages[t.GRIPPER_STATES].position))}
     if cameras:
         obs["images"] = {c: msg.compressed_to_array(messages[t.camera_compressed(c)]) for c in cameras}
     if tactile:
         obs["tactile"] = msg.image_to_array(messages[t.TACTILE_STRAIN])
+    if objects:
+        obs["objects"] = msg.pose_array_to_array(messages[t.OBJECT_POSES])
     return obs
 
 

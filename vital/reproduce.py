@@ -27,7 +27,7 @@ from pathlib import Path
 from . import bags as bagfiles
 from .claims import PAPER, PAPER_STRAIN_CHANGE, claims_table, signed_percent
 from .evaluate import evaluate
-from .policies.base import MODALITIES
+from .policies.base import PAPER_MODALITIES as MODALITIES
 
 POLICIES = ("act", "diffusion")
 INITS = ("random", "vital")

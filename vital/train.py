@@ -73,6 +73,8 @@ def windows(episodes: list[Episode], picks: list[tuple[int, int]], config) -> di
         batch["images"] = []
     if config.uses_tactile:
         batch["tactile"] = []
+    if config.objects:
+        batch["objects"] = []
     for e, t in picks:
         ep = episodes[e]
         span = np.arange(t, t + h)
@@ -83,12 +85,16 @@ def windows(episodes: list[Episode], picks: list[tuple[int, int]], config) -> di
             batch["images"].append(ep.images[t])
         if config.uses_tactile:
             batch["tactile"].append(ep.tactile[t])
+        if config.objects:
+            batch["objects"].append(ep.objects[t].reshape(-1))
     out = {k: torch.from_numpy(np.stack(v)) for k, v in batch.items()}
     out["state"], out["action"] = out["state"].float(), out["action"].float()
     if config.uses_vision:
         out["images"] = out["images"].float().div_(255.0).permute(0, 1, 4, 2, 3)
     if config.uses_tactile:
         out["tactile"] = out["tactile"].float().permute(0, 3, 1, 2)
+    if config.objects:
+        out["objects"] = out["objects"].float()
     return out
 
 

@@ -76,6 +76,8 @@ class PolicyNode(Node):
             streams += [t.camera_compressed(c) for c in cfg.cameras]
         if cfg.uses_tactile:
             streams.append(t.TACTILE_STRAIN)
+        if cfg.objects:  # a state policy: only a simulated lab publishes these
+            streams.append(t.OBJECT_POSES)
         self.streams = streams
         for topic in streams:
             raw_subscription(self, topic, lambda data, topic=topic: self._on_message(topic, data))
@@ -107,7 +109,8 @@ class PolicyNode(Node):
     def _observation(self) -> dict:
         cfg = self.policy.config
         latest = {topic: message for topic, (_, message) in self.latest.items()}
-        return lm.observation_from_messages(latest, cfg.cameras if cfg.uses_vision else (), cfg.uses_tactile)
+        return lm.observation_from_messages(latest, cfg.cameras if cfg.uses_vision else (), cfg.uses_tactile,
+                                            cfg.objects)
 
     def _step(self) -> None:
         missing = self._missing()

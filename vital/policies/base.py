@@ -7,7 +7,7 @@ buffers, and the `Policy` interface that the trainer, the evaluator and policy_n
     loss, info = policy(batch)           # training loss on a batch from vital.train
 
 Batches hold raw float tensors (``images`` (B, C, 3, H, W) in 0..1, ``tactile`` (B, 3, h, w) px,
-``state`` (B, 4) m, ``action`` (B, horizon, 4) goals in m, ``action_is_pad`` (B, horizon) bool);
+``state`` (B, 4) m, ``objects`` (B, n_objects * 7) m and quaternions (state modality only), ``action`` (B, horizon, 4) goals in m, ``action_is_pad`` (B, horizon) bool);
 policies normalise inside with the statistics they were built with, which travel in the checkpoint.
 """
 
@@ -23,7 +23,10 @@ from ..dataset import fit
 from ..features import CAMERA_NAMES
 from .chunking import ChunkQueue
 
-MODALITIES = ("vision", "visuotactile", "tactile")
+PAPER_MODALITIES = ("vision", "visuotactile", "tactile")
+# "state": privileged simulation state (EE, gripper, the objects' poses), no images: a baseline that
+# checks the data, action encoding and control path, not a deployable policy (sim-only input)
+MODALITIES = (*PAPER_MODALITIES, "state")
 
 
 @dataclass(frozen=True)
@@ -31,7 +34,8 @@ class PolicyConfig:
     """Settings every policy has. Sizes are (height, width) px.
 
     Attributes:
-        modality: "vision" (cameras + state), "visuotactile" (+ GelSight) or "tactile" (GelSight + state).
+        modality: "vision" (cameras + state), "visuotactile" (+ GelSight), "tactile" (GelSight + state)
+            or "state" (EE, gripper and the objects' poses from `/sim/object_poses`: sim-only).
         cameras, image_size, tactile_size, tactile_lag: observation preprocessing (see vital.dataset).
         horizon: actions predicted per query.
         encoders: a `vital pretrain` file whose encoders initialise the policy's, or None (random).
@@ -80,6 +84,11 @@ class PolicyConfig:
     def uses_tactile(self) -> bool:
         return self.modality in ("visuotactile", "tactile")
 
+    @property
+    def objects(self) -> bool:
+        """Whether the policy reads the objects' poses (`vital.dataset.Preprocessing.objects`)."""
+        return self.modality == "state"
+
 
 class Normalisation(nn.Module):
     """Dataset statistics as buffers (so they are saved with the weights)."""
@@ -98,6 +107,9 @@ class Normalisation(nn.Module):
 
     def state(self, x: torch.Tensor) -> torch.Tensor:
         return (x - self.state_mean) / self.state_std
+
+    def objects(self, x: torch.Tensor) -> torch.Tensor:  # (..., n_objects * 7)
+        return (x - self.objects_mean) / self.objects_std
 
 
 class Policy(nn.Module):
@@ -181,6 +193,11 @@ class Policy(nn.Module):
         if cfg.uses_tactile:
             tactile = fit(np.asarray(obs["tactile"], dtype=np.float32), cfg.tactile_size)
             batch["tactile"] = torch.from_numpy(np.ascontiguousarray(tactile)).permute(2, 0, 1).contiguous()[None]
+        if cfg.objects:
+            if obs.get("objects") is None:
+                raise ValueError(f"a state {self.name} policy needs the objects' poses (sim-only: /sim/object_poses); "
+                                 "the observation has none")
+            batch["objects"] = torch.from_numpy(np.asarray(obs["objects"], dtype=np.float32).reshape(1, -1))
         if self.device.type != "cpu":
             batch = {k: v.to(self.device) for k, v in batch.items()}
         return batch

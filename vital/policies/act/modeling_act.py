@@ -1,9 +1,9 @@
 """ACT: a CVAE over action chunks with a transformer encoder-decoder.
 
 Tokens: [latent z, state, image tokens of every camera (shared ResNet-18, layer4 + 1x1 conv, 2-D
-sine positions), tactile tokens (the tactile ResNet-18, likewise)]. The encoder mixes them, the
-decoder's ``horizon`` learned queries attend to them and the last decoder layer's output gives the
-chunk. Actions are relative: goal_xyz[t + i] - ee_xyz[t], with the absolute gripper width.
+sine positions), tactile tokens (the tactile ResNet-18, likewise); the state modality has one token
+per object pose instead]. The encoder mixes them, the decoder's ``horizon`` learned queries attend
+to them and the last decoder layer's output gives the chunk. Actions are relative: goal_xyz[t + i] - ee_xyz[t], with the absolute gripper width.
 Training: L1 on the unpadded steps + kl_weight * KL of the CVAE posterior (encoder over [CLS,
 state, action chunk]); inference: z = 0, then temporal ensembling (``TemporalEnsembler``).
 """
@@ -72,6 +72,127 @@ class TemporalEnsembler:
         return (w[:, None] * predictions).sum(axis=0) / w.sum()
 
 
+def feature_map_size(height: int, width: int) -> tuple[int, int]:
+    """The (h, w) of `ResNet18`'s layer4 map for a height x width image (conv1 and maxpool, then three stride-2 stages)."""
+    def down(n: int, kernel: int, padding: int) -> int:
+        return (n + 2 * padding - kernel) // 2 + 1
+    h, w = down(down(height, 7, 3), 3, 1), down(down(width, 7, 3), 3, 1)
+    for _ in range(3):
+        h, w = down(h, 3, 1), down(w, 3, 1)
+    return h, w
+
+
+# --- the transformer, functionally ------------------------------------------------------------
+# The layers are torch's nn.TransformerEncoderLayer / nn.TransformerDecoderLayer (post-norm, ReLU),
+# so parameter names and initialisation are torch's; their forward is computed here, batch first,
+# with the same operations in the same order but without nn.MultiheadAttention's sequence-first
+# transposes, per-head copies and per-projection weight splits, and with scaled_dot_product_attention.
+
+
+def _heads(x: torch.Tensor, parts: int, heads: int) -> tuple[torch.Tensor, ...]:
+    """(B, L, parts * d) -> ``parts`` views (B, heads, L, d / heads)."""
+    b, length, _ = x.shape
+    return x.view(b, length, parts, heads, -1).permute(2, 0, 3, 1, 4).unbind(0)
+
+
+def _attend(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor | None, p: float) -> torch.Tensor:
+    """Softmax attention of (B, heads, L, dh) views, heads merged back: (B, Lq, d)."""
+    out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=p)
+    return out.transpose(1, 2).flatten(2)
+
+
+def _dropout(x: torch.Tensor, module: nn.Dropout, training: bool) -> torch.Tensor:
+    if not training or module.p == 0:
+        return x
+    if x.device.type == "cpu" and module.p < 0.5 and x.numel() >= 4096:
+        return bernoulli_dropout(x, module.p)
+    return F.dropout(x, module.p, True)
+
+
+def drop_positions(n: int, p: float, device: torch.device | None = None) -> torch.Tensor:
+    """The positions (ascending) that fail in ``n`` independent Bernoulli(1 - p) trials, drawn as the geometric gaps
+    between failures: about n * p draws instead of n."""
+    parts, start = [], 0
+    while start < n:
+        mean = (n - start) * p
+        gaps = torch.empty(int(mean + 6 * math.sqrt(mean) + 16), dtype=torch.int64, device=device).geometric_(p)
+        positions = gaps.cumsum_(0).add_(start - 1)  # first failure at start + gap - 1
+        last = int(positions[-1])
+        if last >= n:
+            parts.append(positions[: int(torch.searchsorted(positions, n))])
+            break
+        parts.append(positions)
+        start = last + 1
+    return parts[0] if len(parts) == 1 else torch.cat(parts)
+
+
+def bernoulli_dropout(x: torch.Tensor, p: float) -> torch.Tensor:
+    """F.dropout(x, p, training=True) in distribution (each element zeroed with probability p, independently, the
+    rest scaled by 1 / (1 - p)), drawing only the zeroed positions: on the CPU torch draws a Bernoulli mask one
+    element at a time, which was 5% of an ACT training step at the authors' sizes."""
+    out = x.reshape(-1) * (1.0 / (1.0 - p))  # a new tensor: autograd keeps only the positions for the backward
+    return out.index_fill_(0, drop_positions(out.numel(), p, x.device), 0.0).view(x.shape)
+
+
+def _onednn_linear(x: torch.Tensor) -> bool:
+    """Whether a linear layer on ``x`` takes oneDNN's matrix product: on the CPU in float32 without autograd, where
+    it beats the default BLAS for the few rows of inference (a batch of one: 20 to 100 tokens)."""
+    return (_ONEDNN and x.device.type == "cpu" and x.dtype == torch.float32 and not torch.is_grad_enabled()
+            and not torch.is_autocast_enabled("cpu"))
+
+
+_ONEDNN = torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise")
+
+
+def _linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, relu: bool = False) -> torch.Tensor:
+    """F.linear (then ReLU); the same product through oneDNN where `_onednn_linear`."""
+    if _onednn_linear(x):
+        return torch.ops.mkldnn._linear_pointwise(x, weight, bias, "relu" if relu else "none", [], "")
+    y = F.linear(x, weight, bias)
+    return F.relu(y) if relu else y
+
+
+def _feed_forward(layer: nn.Module, x: torch.Tensor, training: bool) -> torch.Tensor:
+    hidden = _dropout(_linear(x, layer.linear1.weight, layer.linear1.bias, relu=True), layer.dropout, training)
+    return _linear(hidden, layer.linear2.weight, layer.linear2.bias)
+
+
+def encoder_layer(layer: nn.TransformerEncoderLayer, x: torch.Tensor, mask: torch.Tensor | None = None,
+                  rows: int | None = None) -> torch.Tensor:
+    """``layer(x, src_key_padding_mask=pad)`` with ``mask`` = ~pad as (B, 1, 1, L); ``rows``: only the first
+    ``rows`` tokens' outputs (every token still attended to)."""
+    attn, training = layer.self_attn, layer.training
+    q, k, v = _heads(_linear(x, attn.in_proj_weight, attn.in_proj_bias), 3, attn.num_heads)
+    if rows is not None:
+        q, x = q[:, :, :rows], x[:, :rows]
+    a = _linear(_attend(q, k, v, mask, attn.dropout if training else 0.0), attn.out_proj.weight, attn.out_proj.bias)
+    x = layer.norm1(x + _dropout(a, layer.dropout1, training))
+    return layer.norm2(x + _dropout(_feed_forward(layer, x, training), layer.dropout2, training))
+
+
+def decoder_layer(layer: nn.TransformerDecoderLayer, x: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """``layer(x, memory)`` given the memory's keys and values for this layer as (B, heads, Lm, dh) views."""
+    d, training = x.shape[-1], layer.training
+    attn, cross = layer.self_attn, layer.multihead_attn
+    p = attn.dropout if training else 0.0
+    q, k_self, v_self = _heads(_linear(x, attn.in_proj_weight, attn.in_proj_bias), 3, attn.num_heads)
+    a = _linear(_attend(q, k_self, v_self, None, p), attn.out_proj.weight, attn.out_proj.bias)
+    x = layer.norm1(x + _dropout(a, layer.dropout1, training))
+    (q,) = _heads(_linear(x, cross.in_proj_weight[:d], cross.in_proj_bias[:d]), 1, cross.num_heads)
+    a = _linear(_attend(q, k, v, None, cross.dropout if training else 0.0), cross.out_proj.weight, cross.out_proj.bias)
+    x = layer.norm2(x + _dropout(a, layer.dropout2, training))
+    return layer.norm3(x + _dropout(_feed_forward(layer, x, training), layer.dropout3, training))
+
+
+def memory_keys_values(layers: nn.ModuleList, memory: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """Every decoder layer's cross-attention keys and values of ``memory`` (B, Lm, d), from one matrix product."""
+    d = memory.shape[-1]
+    weight = torch.cat([layer.multihead_attn.in_proj_weight[d:] for layer in layers])
+    bias = torch.cat([layer.multihead_attn.in_proj_bias[d:] for layer in layers])
+    kv = _heads(_linear(memory, weight, bias), 2 * len(layers), layers[0].multihead_attn.num_heads)
+    return [(kv[2 * i], kv[2 * i + 1]) for i in range(len(layers))]
+
+
 class ACTPolicy(Policy):
     name = "act"
     config_class = ACTConfig
@@ -85,9 +206,16 @@ class ACTPolicy(Policy):
             self.vision_encoder = ResNet18()
             self.image_proj = nn.Conv2d(FEATURE_DIM, d, 1)
             self.camera_embed = nn.Embedding(len(config.cameras), d)
+            self.register_buffer("image_positions", sine_positions_2d(*feature_map_size(*config.image_size), d),
+                                 persistent=False)
         if config.uses_tactile:
             self.tactile_encoder = ResNet18()
             self.tactile_proj = nn.Conv2d(FEATURE_DIM, d, 1)
+            self.register_buffer("tactile_positions", sine_positions_2d(*feature_map_size(*config.tactile_size), d),
+                                 persistent=False)
+        if config.objects:  # the state modality: one token per object pose (x, y, z, qw, qx, qy, qz)
+            self.objects_proj = nn.Linear(7, d)
+            self.object_embed = nn.Embedding(len(stats["objects"]["mean"]) // 7, d)
         self.state_proj = nn.Linear(STATE_DIM, d)
         self.latent_proj = nn.Linear(config.latent_dim, d)
         self.token_embed = nn.Embedding(2, d)  # positions of the latent and state tokens
@@ -109,22 +237,30 @@ class ACTPolicy(Policy):
 
     # --- tokens ------------------------------------------------------------------------------
 
-    def _feature_tokens(self, features: torch.Tensor, proj: nn.Conv2d) -> torch.Tensor:
-        x = proj(features)                                    # (N, d, h, w)
-        pos = sine_positions_2d(x.shape[-2], x.shape[-1], x.shape[1]).to(x)
-        return x.flatten(2).transpose(1, 2) + pos             # (N, h*w, d)
+    @staticmethod
+    def _feature_tokens(features: torch.Tensor, proj: nn.Conv2d, positions: torch.Tensor) -> torch.Tensor:
+        """(N, 512, h, w) -> (N, h*w, d): the 1x1 convolution as a matrix product, plus the sine positions."""
+        n, c, h, w = features.shape
+        if positions.shape[0] != h * w:  # an input of another size than configured
+            positions = sine_positions_2d(h, w, proj.out_channels).to(features)
+        tokens = _linear(features.flatten(2).transpose(1, 2), proj.weight.flatten(1), proj.bias)
+        return tokens + positions
 
     def _observation_tokens(self, batch: dict) -> list[torch.Tensor]:
         tokens = []
         if self.config.uses_vision:
             images = self.norm.images(batch["images"])        # (B, C, 3, H, W)
             b, c = images.shape[:2]
-            feats = self._feature_tokens(self.vision_encoder(images.flatten(0, 1)), self.image_proj)
+            feats = self._feature_tokens(self.vision_encoder(images.flatten(0, 1)), self.image_proj,
+                                         self.image_positions)
             feats = feats.view(b, c, -1, feats.shape[-1]) + self.camera_embed.weight[None, :, None, :]
             tokens.append(feats.flatten(1, 2))
         if self.config.uses_tactile:
             tactile = self.norm.tactile(batch["tactile"])
-            tokens.append(self._feature_tokens(self.tactile_encoder(tactile), self.tactile_proj))
+            tokens.append(self._feature_tokens(self.tactile_encoder(tactile), self.tactile_proj, self.tactile_positions))
+        if self.config.objects:
+            poses = self.norm.objects(batch["objects"]).unflatten(-1, (-1, 7))   # (B, n_objects, 7)
+            tokens.append(self.objects_proj(poses) + self.object_embed.weight)
         return tokens
 
     def _relative_actions(self, batch: dict) -> torch.Tensor:
@@ -136,9 +272,25 @@ class ACTPolicy(Policy):
     def _decode(self, batch: dict, latent: torch.Tensor) -> torch.Tensor:
         state = self.norm.state(batch["state"])
         first = torch.stack([self.latent_proj(latent), self.state_proj(state)], dim=1) + self.token_embed.weight
-        memory = self.encoder(torch.cat([first, *self._observation_tokens(batch)], dim=1))
-        queries = self.queries.weight[None].expand(len(state), -1, -1)
-        return self.action_head(self.decoder(queries, memory))  # the last layer's output
+        memory = torch.cat([first, *self._observation_tokens(batch)], dim=1)
+        for layer in self.encoder.layers:
+            memory = encoder_layer(layer, memory)
+        x = self.queries.weight[None].expand(len(state), -1, -1)
+        for layer, (k, v) in zip(self.decoder.layers, memory_keys_values(self.decoder.layers, memory)):
+            x = decoder_layer(layer, x, k, v)
+        return self.action_head(x)  # the last layer's output
+
+    def _posterior(self, state: torch.Tensor, target: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
+        """(mu, logvar) of the CVAE posterior from [CLS, state, actions]; only the CLS token's output is computed
+        in the last layer, as only it is read."""
+        b = len(state)
+        x = torch.cat([self.cls.weight[None].expand(b, -1, -1), self.vae_state_proj(state)[:, None],
+                       self.vae_action_proj(target)], dim=1) + self.vae_positions
+        keep = torch.cat([torch.ones(b, 2, dtype=torch.bool, device=pad.device), ~pad], dim=1)[:, None, None, :]
+        layers = self.vae_encoder.layers
+        for i, layer in enumerate(layers):
+            x = encoder_layer(layer, x, keep, rows=1 if i == len(layers) - 1 else None)
+        return self.vae_out(x[:, 0]).chunk(2, dim=-1)
 
     # --- Policy ------------------------------------------------------------------------------
 
@@ -146,15 +298,10 @@ class ACTPolicy(Policy):
         cfg = self.config
         target = self._relative_actions(batch)
         state = self.norm.state(batch["state"])
-        b = len(state)
-        vae_in = torch.cat([self.cls.weight[None].expand(b, -1, -1), self.vae_state_proj(state)[:, None],
-                            self.vae_action_proj(target)], dim=1) + self.vae_positions
-        pad = torch.cat([torch.zeros(b, 2, dtype=torch.bool, device=state.device), batch["action_is_pad"]], dim=1)
-        stats = self.vae_out(self.vae_encoder(vae_in, src_key_padding_mask=pad)[:, 0])
-        mu, logvar = stats.chunk(2, dim=-1)
+        mu, logvar = self._posterior(state, target, batch["action_is_pad"])
         latent = mu + torch.randn_like(mu) * torch.exp(0.5 * logvar)
         predicted = self._decode(batch, latent)
-        keep = (~batch["action_is_pad"]).unsqueeze(-1).float()
+        keep = (~batch["action_is_pad"]).unsqueeze(-1).to(predicted.dtype)
         l1 = (F.l1_loss(predicted, target, reduction="none") * keep).sum() / (keep.sum() * ACTION_DIM)
         kl = (-0.5 * (1 + logvar - mu.pow(2) - logvar.exp())).sum(dim=-1).mean()
         loss = l1 + cfg.kl_weight * kl
@@ -162,10 +309,11 @@ class ACTPolicy(Policy):
 
     @torch.no_grad()
     def predict_chunk(self, batch: dict) -> torch.Tensor:
-        latent = torch.zeros(len(batch["state"]), self.config.latent_dim, device=batch["state"].device)
+        state = batch["state"]
+        latent = torch.zeros(len(state), self.config.latent_dim, device=state.device, dtype=state.dtype)
         relative = self._decode(batch, latent) * self.norm.relative_std + self.norm.relative_mean
         goal = relative.clone()
-        goal[..., :3] += batch["state"][:, None, :3]
+        goal[..., :3] += state[:, None, :3]
         return goal
 
     def reset(self) -> None:
@@ -177,4 +325,4 @@ class ACTPolicy(Policy):
     def select_action(self, obs: dict) -> np.ndarray:
         if self.chunks is not None:
             return self.chunks(obs)
-        return self.ensembler(self.predict_chunk(self.observation_batch(obs))[0].numpy())
+        return self.ensembler(self.predict_chunk(self.observation_batch(obs))[0].cpu().numpy())

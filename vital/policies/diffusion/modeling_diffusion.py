@@ -139,6 +139,8 @@ class DiffusionPolicy(Policy):
         if config.uses_tactile:
             self.tactile_encoder = ResNet18()
             cond_dim += FEATURE_DIM
+        if config.objects:
+            cond_dim += len(stats["objects"]["mean"])  # the normalised poses join the condition as they are
         self.unet = ConditionalUnet1D(ACTION_DIM, cond_dim, config.down_dims, config.kernel_size, config.n_groups,
                                       config.step_embed_dim)
         self.train_scheduler = make_scheduler(config)
@@ -152,6 +154,8 @@ class DiffusionPolicy(Policy):
             parts += [encoder(images[:, c]).mean(dim=(-2, -1)) for c, encoder in enumerate(self.camera_encoders)]
         if self.config.uses_tactile:
             parts.append(self.tactile_encoder(self.norm.tactile(batch["tactile"])).mean(dim=(-2, -1)))
+        if self.config.objects:
+            parts.append(self.norm.objects(batch["objects"]))
         return torch.cat(parts, dim=-1)
 
     def _to_unit(self, goal: torch.Tensor) -> torch.Tensor:
