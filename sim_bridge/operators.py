@@ -6,6 +6,10 @@ computed from object poses, moving its goal like a hand would: a per-episode spe
 targets, a little tremor, approach points that miss by a few millimetres and are corrected on the
 way down, and short pauses. It closes the loop on what it sees, so a plug that slipped in the
 fingers or a jammed insertion gets corrected.
+
+The gripper follows a VR trigger: pulled over a few frames at a per-episode speed, starting a
+per-episode distance before the fingers reach the grasp point, and let go likewise; the width goal
+does not jump from open to closed the frame before contact.
 """
 
 from __future__ import annotations
@@ -27,11 +31,17 @@ class Style:
     tremor: float         # m, std of the goal's jitter per step
     approach_miss: float  # m, std of the xy error of approach points
     pause_prob: float     # chance per phase change of a short pause
+    trigger_frames: float  # frames a full pull (or release) of the trigger takes
+    grasp_lead: float     # m: the pull starts when the hand is this far from the grasp point
 
     @classmethod
     def draw(cls, rng: np.random.Generator) -> Style:
-        return cls(speed=rng.uniform(0.005, 0.009), tremor=rng.uniform(0.0001, 0.0003),
-                   approach_miss=rng.uniform(0.002, 0.006), pause_prob=rng.uniform(0.3, 0.7))
+        style = cls(speed=rng.uniform(0.005, 0.009), tremor=rng.uniform(0.0001, 0.0003),
+                    approach_miss=rng.uniform(0.002, 0.006), pause_prob=rng.uniform(0.3, 0.7),
+                    trigger_frames=0.0, grasp_lead=0.0)
+        # drawn after the others so that every episode's motion is the one it had before triggers
+        style.trigger_frames, style.grasp_lead = rng.uniform(3.0, 9.0), rng.uniform(0.0015, 0.008)
+        return style
 
 
 class ScriptedOperator:
@@ -45,20 +55,39 @@ class ScriptedOperator:
         self.phase = "start"
         self.phase_steps = 0
         self.goal: np.ndarray | None = None
-        self.width = 0.08
+        self.width: float | None = None
         self.pause = 0
+        self.held = 0  # frames the trigger has been fully pulled during the grasp
 
     def act(self, state: dict) -> np.ndarray:
         if self.goal is None:
             self.goal = state["goal"][:3].copy()
         self.phase_steps += 1
         target, width, speed = self.plan(state)
+        if self.width is None:
+            self.width = width  # the trigger starts where the first phase wants it
         if self.pause > 0:
             self.pause -= 1
         else:
             self._move(target, speed)
-            self.width = width
+            self._squeeze(width)
         return np.array([*self.goal, self.width])
+
+    def _squeeze(self, width: float) -> None:
+        """Move the width goal toward ``width`` as a trigger moves: a full stroke (this task's open
+        width) in ``style.trigger_frames`` frames."""
+        rate = self.stroke / self.style.trigger_frames
+        self.width = float(self.width + np.clip(width - self.width, -rate, rate))
+
+    @property
+    def closed(self) -> bool:
+        """The trigger is fully pulled."""
+        return self.width is not None and self.width <= 1e-9
+
+    @property
+    def stroke(self) -> float:
+        """m: the width of a fully released trigger (the widest the operator opens for this task)."""
+        raise NotImplementedError
 
     def plan(self, state: dict) -> tuple[np.ndarray, float, float]:
         """(target position, gripper width, speed scale) for this step; may change phase."""
@@ -97,6 +126,10 @@ class UsbPlugOperator(ScriptedOperator):
         super().__init__(seed)
         self.style.speed *= 0.85  # people move a cable more carefully than a block
 
+    @property
+    def stroke(self) -> float:
+        return self.OPEN
+
     def plan(self, state):
         ee, objs = state["ee_pos"], state["objects"]
         plug, tip, port = objs["plug"][:3], objs["plug_tip"], objs["target_port"]
@@ -112,14 +145,15 @@ class UsbPlugOperator(ScriptedOperator):
                 self.enter("descend")
             return target, self.OPEN, 1.0
         if self.phase == "descend":
-            if self.near(ee, grasp, 0.0015):
+            if self.near(ee, grasp, self.style.grasp_lead):
                 self.enter("close")
             return grasp, self.OPEN, 0.5
-        if self.phase == "close":
-            if self.phase_steps > 6:
+        if self.phase == "close":  # pull the trigger while the hand settles on the grasp point
+            self.held = self.held + 1 if self.closed else 0
+            if self.held > 3:
                 self.lift_to = self.goal + [0, 0, 0.07]
                 self.enter("lift")
-            return grasp, 0.0, 1.0
+            return grasp, 0.0, 0.5
         if self.phase == "lift":
             target = self.lift_to
             if ee[2] > target[2] - 0.02:
@@ -174,6 +208,14 @@ class StackOperator(ScriptedOperator):
     task = ""
     GRASP_BELOW_TOP = 0.015  # pad centre this far below the top block's top face (at most its centre)
 
+    def __init__(self, seed: int) -> None:
+        super().__init__(seed)
+        self.open_width = 0.08  # until the first plan() sizes it to the top block
+
+    @property
+    def stroke(self) -> float:
+        return self.open_width
+
     def plan(self, state):
         ee, objs = state["ee_pos"], state["objects"]
         top, bottom = objs["top"][:3], objs["bottom"][:3]
@@ -181,7 +223,7 @@ class StackOperator(ScriptedOperator):
         grip_drop = min(self.GRASP_BELOW_TOP, top_half[2])
         pad_to_top_centre = top_half[2] - grip_drop  # top block centre below the pad centre
         grasp = top + np.array([0.0, 0.0, pad_to_top_centre - PAD_ABOVE_TCP])
-        open_width = 2 * top_half[1] + 0.02
+        open_width = self.open_width = 2 * top_half[1] + 0.02
         # TCP that puts the held block's bottom face on the lower block's top face
         place = bottom + np.array([0.0, 0.0, bottom_half[2] + 2 * top_half[2] - grip_drop - PAD_ABOVE_TCP])
         held_offset = top - (ee + [0, 0, PAD_ABOVE_TCP])  # block centre relative to the pad centre
@@ -196,14 +238,15 @@ class StackOperator(ScriptedOperator):
                 self.enter("descend")
             return target, open_width, 1.0
         if self.phase == "descend":
-            if self.near(ee, grasp, 0.002):
+            if self.near(ee, grasp, max(self.style.grasp_lead, 0.002)):
                 self.enter("close")
             return grasp, open_width, 0.5
-        if self.phase == "close":
-            if self.phase_steps > 6:
+        if self.phase == "close":  # pull the trigger while the hand settles on the grasp point
+            self.held = self.held + 1 if self.closed else 0
+            if self.held > 3:
                 self.lift_xy = self.goal[:2].copy()
                 self.enter("lift")
-            return grasp, 0.0, 1.0
+            return grasp, 0.0, 0.5
         clear = place[2] + 0.04
         if self.phase == "lift":
             target = np.array([*self.lift_xy, clear])
@@ -222,8 +265,8 @@ class StackOperator(ScriptedOperator):
             if abs(ee[2] - target[2]) < 0.002 and self.near(ee[:2], place_xy, 0.0015):
                 self.enter("release")
             return target, 0.0, 0.4 if ee[2] > place[2] + 0.02 else 0.15
-        if self.phase == "release":
-            if self.phase_steps > 5:
+        if self.phase == "release":  # let the trigger go, then wait a moment before moving away
+            if self.width >= open_width - 1e-9 or self.phase_steps > self.style.trigger_frames + 5:
                 self.enter("retreat")
             return self.goal.copy(), open_width, 1.0
         if self.phase == "retreat":

@@ -131,7 +131,7 @@ def _cmd_bench_pretrain(args: argparse.Namespace) -> int:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from .train import make_config, train
+    from .train import make_config, recorded_task, train
 
     overrides = list(args.set or [])
     if args.steps is not None:
@@ -141,7 +141,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if args.eval_every:
         from .curves import RolloutCheck
 
-        task = args.eval_task or _recorded_task(Path(args.bags), config, args.cache)
+        task = args.eval_task or recorded_task(Path(args.bags))
         rollouts = RolloutCheck(task=task, every=args.eval_every, trials=args.eval_trials, noise=args.eval_noise,
                                 pad=args.eval_pad, workers=args.eval_workers)
     metrics = train(args.policy, Path(args.bags), config, Path(args.out), cache_dir=Path(args.cache) if args.cache else None,
@@ -155,13 +155,6 @@ def _cmd_train(args: argparse.Namespace) -> int:
             print(f"{args.policy} ({args.modality}): best validation loss {metrics.get('best_val_loss', float('nan')):.4f} "
                   f"at step {metrics.get('best_step')}; checkpoint {args.out}")
     return 0
-
-
-def _recorded_task(bags: Path, config, cache) -> str:
-    from .dataset import Preprocessing, load_episodes
-    from .train import recorded_task
-
-    return recorded_task(load_episodes(bags, Preprocessing.of(config), Path(cache) if cache else None))
 
 
 def _cmd_bench_train(args: argparse.Namespace) -> int:
@@ -400,6 +393,16 @@ def _point(text: str) -> tuple[float, float, float]:
     return point
 
 
+def _camera_list(text: str) -> tuple[str, ...]:
+    from .features import CAMERA_NAMES
+
+    names = () if text.strip().lower() == "none" else tuple(n.strip() for n in text.split(",") if n.strip())
+    unknown = [n for n in names if n not in CAMERA_NAMES]
+    if unknown:
+        raise argparse.ArgumentTypeError(f"unknown cameras {unknown}; valid: {', '.join(CAMERA_NAMES)} or 'none'")
+    return names
+
+
 def _task(name: str) -> str:
     """argparse type: a task name, or an error listing the valid ones."""
     from sim_bridge.tasks import TASKS
@@ -415,7 +418,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     from .collect import collect
 
     results = collect(args.task, args.episodes, Path(args.out), first_seed=args.seed, pad=args.pad,
-                      height=args.height, width=args.width)
+                      height=args.height, width=args.width, cameras=args.cameras, dart_noise=args.dart_noise)
     print(f"{args.task}: {sum(r['success'] for r in results)}/{len(results)} successful episodes under "
           f"{Path(args.out) / args.task}")
     return 0
@@ -463,6 +466,12 @@ def _add_recording_commands(sub, bench_sub) -> None:
     collect.add_argument("--pad", choices=("train", "test"), default="train", help="gel pad (default: train)")
     collect.add_argument("--height", type=int, default=240)
     collect.add_argument("--width", type=int, default=320)
+    collect.add_argument("--cameras", type=_camera_list, default=None,
+                         help="comma-separated cameras to record, or 'none' for physics-only bags "
+                              "(for the state modality; default: all six)")
+    collect.add_argument("--dart-noise", type=float, default=0.0, metavar="M",
+                         help="DART corrective noise: std (m) on the executed goals, the operator's goal "
+                              "recorded as the label (default: 0, off)")
     collect.set_defaults(func=_cmd_collect)
     bags = sub.add_parser("bags", help="list finished and unfinished episode bags; recover cut ones")
     bags.add_argument("root", nargs="?", default="bags")

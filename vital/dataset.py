@@ -53,6 +53,10 @@ class Preprocessing:
         objects: also decode the task's object poses (the sim-only /sim/object_poses) into
             ``Episode.objects``; bags without them are skipped. In the cache key only when True, so
             the keys (and caches) of preprocessing without objects are those of before.
+        tactile: decode the GelSight stream (False: ``Episode.tactile`` is empty and bags need no
+            tactile topic). ``cameras`` may be empty: the state modality reads neither, and a
+            physics-only recording (`vital collect --cameras none`) has neither. In the key only
+            when False, like ``objects``.
     """
 
     cameras: tuple[str, ...] = CAMERA_NAMES
@@ -60,11 +64,12 @@ class Preprocessing:
     tactile_size: tuple[int, int] = (240, 320)
     tactile_lag: int = 0
     objects: bool = False
+    tactile: bool = True
 
     def __post_init__(self) -> None:
         unknown = set(self.cameras) - set(CAMERA_NAMES)
-        if unknown or not self.cameras:
-            raise ValueError(f"Preprocessing.cameras must be a non-empty subset of {CAMERA_NAMES}, got {self.cameras}")
+        if unknown or len(set(self.cameras)) != len(self.cameras):
+            raise ValueError(f"Preprocessing.cameras must be distinct names from {CAMERA_NAMES}, got {self.cameras}")
         for name in ("image_size", "tactile_size"):
             size = getattr(self, name)
             if len(size) != 2 or min(size) <= 0:
@@ -76,15 +81,20 @@ class Preprocessing:
         options = asdict(self)
         if not self.objects:
             del options["objects"]  # keys from before the option existed stay valid
+        if self.tactile:
+            del options["tactile"]
         return json.dumps({"version": CACHE_VERSION, **options}, sort_keys=True)
 
     @classmethod
     def of(cls, config) -> Preprocessing:
         """The preprocessing named by a stage's config (its cameras, sizes and tactile lag, and its
-        ``objects`` flag where the config has one; False otherwise)."""
-        return cls(cameras=tuple(config.cameras), image_size=tuple(config.image_size),
+        ``objects`` flag where the config has one; False otherwise). A policy that reads neither
+        cameras nor touch (the state modality) decodes neither."""
+        objects = bool(getattr(config, "objects", False))
+        sensors = not objects or getattr(config, "uses_vision", True) or getattr(config, "uses_tactile", True)
+        return cls(cameras=tuple(config.cameras) if sensors else (), image_size=tuple(config.image_size),
                    tactile_size=tuple(config.tactile_size), tactile_lag=config.tactile_lag,
-                   objects=bool(getattr(config, "objects", False)))
+                   objects=objects, tactile=sensors)
 
 
 @dataclass
@@ -101,6 +111,10 @@ class Episode:
     # (T, n_objects, 7) float32: x, y, z, qw, qx, qy, qz in the world frame, one row per name of
     # ``object_names`` (vital.topics.OBJECT_NAMES); None unless Preprocessing(objects=True)
     objects: np.ndarray | None = None
+    key: str = field(default="", compare=False)  # the cache entry it was loaded from ("" if none)
+    offset: int = 0  # frames trimmed off the recording's start (`trim_idle_start`)
+    # encoder features by name (`vital.feature_cache`), frame-aligned with the arrays above
+    features: dict | None = field(default=None, compare=False, repr=False)
 
     def __len__(self) -> int:
         return len(self.state)
@@ -131,7 +145,8 @@ def fit(array: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 
 def decode_bag(path: Path, prep: Preprocessing) -> dict[str, np.ndarray]:
     """Read and align one finished episode bag (no cache)."""
-    wanted = {t.EE_POSE, t.GRIPPER_STATES, t.GOAL_POSE, t.GOAL_WIDTH, t.TACTILE_STRAIN,
+    tactile_topics = (t.TACTILE_STRAIN,) if prep.tactile else ()
+    wanted = {t.EE_POSE, t.GRIPPER_STATES, t.GOAL_POSE, t.GOAL_WIDTH, *tactile_topics,
               *(t.camera_compressed(c) for c in prep.cameras), *((t.OBJECT_POSES,) if prep.objects else ())}
     streams: dict[str, list] = {topic: [] for topic in wanted}
     for topic, log_ns, message in bags.read_messages(path, wanted):
@@ -139,7 +154,7 @@ def decode_bag(path: Path, prep: Preprocessing) -> dict[str, np.ndarray]:
     if prep.objects and not streams[t.OBJECT_POSES]:
         raise BagError(f"no object poses ({t.OBJECT_POSES}, sim-only: a real robot's bag or an older sim bag "
                        f"has none); load it without Preprocessing(objects=True)")
-    for topic in (t.EE_POSE, t.GRIPPER_STATES, t.TACTILE_STRAIN, *(t.camera_compressed(c) for c in prep.cameras)):
+    for topic in (t.EE_POSE, t.GRIPPER_STATES, *tactile_topics, *(t.camera_compressed(c) for c in prep.cameras)):
         if not streams[topic]:
             raise BagError(f"no messages on {topic}")
 
@@ -166,8 +181,8 @@ def decode_bag(path: Path, prep: Preprocessing) -> dict[str, np.ndarray]:
     for c, camera in enumerate(prep.cameras):
         for i, message in enumerate(at_steps(t.camera_compressed(camera))):
             images[i, c] = fit(msg.compressed_to_array(message), prep.image_size)
-    tactile = np.empty((length, *prep.tactile_size, 3), np.float16)
-    for i, message in enumerate(at_steps(t.TACTILE_STRAIN)):
+    tactile = np.empty((length, *(prep.tactile_size if prep.tactile else (0, 0)), 3), np.float16)
+    for i, message in enumerate(at_steps(t.TACTILE_STRAIN) if prep.tactile else ()):
         tactile[i] = fit(msg.image_to_array(message), prep.tactile_size)
     if prep.tactile_lag:
         tactile = tactile[np.maximum(np.arange(length) - prep.tactile_lag, 0)]
@@ -232,6 +247,23 @@ def _arrays(prep: Preprocessing) -> tuple[str, ...]:
     return (*ARRAYS, "objects") if prep.objects else ARRAYS
 
 
+def store_entry(folder: Path, arrays: dict[str, np.ndarray], done: dict) -> None:
+    """Write a cache entry atomically: the arrays as .npy files and a "done" file holding ``done``
+    (JSON), in a temporary folder renamed to ``folder``; readers trust only folders with "done"."""
+    tmp = folder.with_name(folder.name + f".tmp{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    for name, array in arrays.items():
+        np.save(tmp / f"{name}.npy", array)
+    (tmp / "done").write_text(json.dumps(done))
+    try:
+        tmp.rename(folder)
+    except OSError:  # another process (a DDP rank) finished the same entry first
+        if not (folder / "done").is_file():
+            raise
+        shutil.rmtree(tmp)
+
+
 def load_episode(path: Path, prep: Preprocessing, cache_dir: Path | None = None) -> Episode:
     """One episode, decoded on first use and memory-mapped from the cache afterwards."""
     path = Path(path)
@@ -240,20 +272,10 @@ def load_episode(path: Path, prep: Preprocessing, cache_dir: Path | None = None)
     from_cache = (folder / "done").is_file()
     if not from_cache:
         arrays = decode_bag(path, prep)
-        tmp = folder.with_name(folder.name + f".tmp{os.getpid()}")
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir(parents=True)
-        for name in _arrays(prep):
-            np.save(tmp / f"{name}.npy", arrays[name])
-        (tmp / "done").write_text(json.dumps({"bag": str(path), "preprocessing": json.loads(prep.key())}))
-        try:
-            tmp.rename(folder)
-        except OSError:  # another process (a DDP rank) finished the same entry first
-            if not (folder / "done").is_file():
-                raise
-            shutil.rmtree(tmp)
+        store_entry(folder, {name: arrays[name] for name in _arrays(prep)},
+                    {"bag": str(path), "preprocessing": json.loads(prep.key())})
     arrays = {name: np.load(folder / f"{name}.npy", mmap_mode="r") for name in _arrays(prep)}
-    return Episode(name=str(path), facts=facts, from_cache=from_cache, **arrays)
+    return Episode(name=str(path), facts=facts, from_cache=from_cache, key=folder.name, **arrays)
 
 
 def load_episodes(root: Path, prep: Preprocessing, cache_dir: Path | None = None,
@@ -285,6 +307,24 @@ def load_episodes(root: Path, prep: Preprocessing, cache_dir: Path | None = None
     return episodes
 
 
+IDLE_TOLERANCE = 1e-3  # m: a goal (position and width) within this of the first is still waiting
+
+
+def trim_idle_start(episode: Episode, keep: int) -> Episode:
+    """The episode without its leading idle frames beyond ``keep``: frames where the goal has not yet
+    left the first one (the operator waiting before starting), which teach a policy only to wait."""
+    moved = np.abs(np.asarray(episode.goal) - np.asarray(episode.goal[0])).max(axis=1) > IDLE_TOLERANCE
+    first_move = int(np.argmax(moved)) if moved.any() else 0
+    start = max(first_move - keep, 0)
+    if start == 0:
+        return episode
+    arrays = {name: getattr(episode, name)[start:] for name in (*ARRAYS, "objects")
+              if getattr(episode, name) is not None}
+    features = {name: value[start:] for name, value in episode.features.items()} if episode.features else None
+    return Episode(name=episode.name, facts=episode.facts, from_cache=episode.from_cache, key=episode.key,
+                   offset=episode.offset + start, features=features, **arrays)
+
+
 # --- splits and statistics -----------------------------------------------------------------------
 
 def split_episodes(episodes: list[Episode], val_fraction: float = 0.2, seed: int = 0):
@@ -310,9 +350,13 @@ def normalisation_stats(episodes: list[Episode], max_frames: int = 2000, seed: i
     chunks = [picks[k:k + 64] for k in range(0, len(picks), 64)]
     images = (np.stack([e.images[i] for e, i in chunk]) for chunk in chunks)
     tactile = (np.stack([e.tactile[i] for e, i in chunk]) for chunk in chunks)
-    stats = {"image": _channel_stats(images, scale=1 / 255.0), "tactile": _channel_stats(tactile),
-             "state": _channel_stats([np.concatenate([e.state for e in episodes])]),
-             "goal": _channel_stats([np.concatenate([e.goal for e in episodes])])}
+    stats = {}
+    if episodes[0].images.shape[1]:  # loaded with cameras (the state modality reads none)
+        stats["image"] = _channel_stats(images, scale=1 / 255.0)
+    if episodes[0].tactile.size:  # loaded with the GelSight
+        stats["tactile"] = _channel_stats(tactile)
+    stats["state"] = _channel_stats([np.concatenate([e.state for e in episodes])])
+    stats["goal"] = _channel_stats([np.concatenate([e.goal for e in episodes])])
     if all(e.objects is not None for e in episodes):  # loaded with Preprocessing(objects=True)
         stats["objects"] = _channel_stats([np.concatenate([e.objects.reshape(len(e), -1) for e in episodes])])
     return stats

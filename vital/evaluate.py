@@ -159,9 +159,8 @@ def summarize(trials: list[Trial]) -> dict:
     }
 
 
-def _trial(args) -> Trial:
-    *positional, device = args
-    return run_trial(*positional, device=device)
+def _trial(kwargs: dict) -> Trial:
+    return run_trial(**kwargs)
 
 
 def video_paths(video_dir: Path | None, video_seeds, task: str, seeds: range) -> dict[int, str]:
@@ -194,8 +193,8 @@ def evaluate(policy_path: Path, task: str, trials: int = 20, noise: float = 0.00
         policy.plan_ahead(plan_ahead, background=False)
     seeds = range(first_seed, first_seed + trials)
     videos = video_paths(video_dir, video_seeds, task, seeds)
-    jobs = [(str(policy_path), task, seed, noise, pad, max_steps, videos.get(seed), plan_ahead, None, device)
-            for seed in seeds]
+    jobs = [dict(policy_path=str(policy_path), task=task, seed=seed, noise=noise, pad=pad, max_steps=max_steps,
+                 video=videos.get(seed), plan_ahead=plan_ahead, device=device) for seed in seeds]
     if workers > 1:
         with multiprocessing.get_context("spawn").Pool(workers) as pool:
             results = pool.map(_trial, jobs)

@@ -21,7 +21,6 @@ import csv
 import dataclasses
 import json
 import math
-import shutil
 import time
 from pathlib import Path
 
@@ -31,8 +30,10 @@ from diffusers.optimization import get_constant_schedule_with_warmup, get_cosine
 from tqdm import tqdm
 
 from .config import from_json, load_resume_state, load_saved, to_json, with_overrides
-from .dataset import Episode, Preprocessing, load_episodes, normalisation_stats, split_episodes
+from .curves import curve_paths
+from .dataset import Episode, Preprocessing, load_episodes, normalisation_stats, split_episodes, trim_idle_start
 from .policies import PROFILES, Policy, policy_class
+from .feature_cache import attach_features
 from .device import Distributed, autocast, cpu_state_dict, grad_scaler, resolve_device, to_device
 from .loader import step_loader
 
@@ -65,13 +66,22 @@ def policy_stats(episodes: list[Episode], horizon: int, seed: int = 0) -> dict:
     return stats
 
 
+def uses_cached_features(config) -> bool:
+    """Whether training reads cached encoder features (`vital.feature_cache`) instead of images."""
+    return bool(getattr(config, "cache_features", False)) and (config.uses_vision or config.uses_tactile)
+
+
 def windows(episodes: list[Episode], picks: list[tuple[int, int]], config) -> dict:
-    """The batch of (episode index, timestep) picks as raw float tensors."""
+    """The batch of (episode index, timestep) picks as raw float tensors; with cached features
+    (`uses_cached_features`) the encoders' maps ("image_features", "tactile_features") stand in
+    for the images and tactile maps."""
+    cached = uses_cached_features(config)
+    images, tactile = config.uses_vision and not cached, config.uses_tactile and not cached
     h = config.horizon
     batch = {"state": [], "action": [], "action_is_pad": []}
-    if config.uses_vision:
+    if images:
         batch["images"] = []
-    if config.uses_tactile:
+    if tactile:
         batch["tactile"] = []
     if config.objects:
         batch["objects"] = []
@@ -81,20 +91,28 @@ def windows(episodes: list[Episode], picks: list[tuple[int, int]], config) -> di
         batch["state"].append(ep.state[t])
         batch["action"].append(ep.goal[np.minimum(span, len(ep) - 1)])
         batch["action_is_pad"].append(span >= len(ep))
-        if config.uses_vision:
+        if images:
             batch["images"].append(ep.images[t])
-        if config.uses_tactile:
+        if tactile:
             batch["tactile"].append(ep.tactile[t])
         if config.objects:
             batch["objects"].append(ep.objects[t].reshape(-1))
     out = {k: torch.from_numpy(np.stack(v)) for k, v in batch.items()}
     out["state"], out["action"] = out["state"].float(), out["action"].float()
-    if config.uses_vision:
+    if images:
         out["images"] = out["images"].float().div_(255.0).permute(0, 1, 4, 2, 3)
-    if config.uses_tactile:
+    if tactile:
         out["tactile"] = out["tactile"].float().permute(0, 3, 1, 2)
     if config.objects:
         out["objects"] = out["objects"].float()
+    if cached:
+        for name, used in (("image_features", config.uses_vision), ("tactile_features", config.uses_tactile)):
+            if not used:
+                continue
+            if any(episodes[e].features is None or name not in episodes[e].features for e, _ in picks):
+                raise ValueError(f"cache_features is set but an episode carries no {name}: load the episodes "
+                                 "through vital.train.setup (vital.feature_cache.attach_features)")
+            out[name] = torch.from_numpy(np.stack([episodes[e].features[name][t] for e, t in picks]))
     return out
 
 
@@ -129,9 +147,15 @@ def load_policy(path: Path, modality: str | None = None, device: str | torch.dev
     return policy.to(resolve_device(device)).for_inference()
 
 
-def recorded_task(episodes: list[Episode]) -> str:
-    """The task the demonstrations were recorded for (bag metadata); a ValueError if they disagree."""
-    tasks = sorted({str(e.facts.get("task")) for e in episodes if e.facts.get("task")})
+def recorded_task(bags: Path) -> str:
+    """The task the finished episode bags under ``bags`` were recorded for, from their metadata alone
+    (nothing decoded); a ValueError if there are none or they disagree."""
+    from . import bags as bag_files
+
+    facts = [bag_files.read_metadata(path).get("custom_data", {}) for path in bag_files.scan(Path(bags))["finished"]]
+    if not facts:
+        raise ValueError(f"no usable episode bags under {bags}")
+    tasks = sorted({str(f.get("task")) for f in facts if f.get("task")})
     if len(tasks) != 1:
         raise ValueError(f"the demonstrations name {'no task' if not tasks else 'tasks ' + ', '.join(tasks)}: "
                          "give the task to roll out in (--eval-task)")
@@ -158,15 +182,21 @@ def validate(policy: Policy, episodes: list[Episode], picks, config, chunk: int 
 
 
 def setup(policy_name: str, bags: Path, config, cache_dir: Path | None = None,
-          device: torch.device = torch.device("cpu")):
-    """(policy on ``device``, optimiser, train episodes, validation episodes) of a fresh training run."""
+          device: torch.device = torch.device("cpu"), progress: bool = False):
+    """(policy on ``device``, optimiser, train episodes, validation episodes) of a fresh training run;
+    with ``config.cache_features`` the episodes carry their frozen encoders' features."""
     episodes = load_episodes(bags, Preprocessing.of(config), cache_dir)
+    if config.idle_frames >= 0:
+        episodes = [trim_idle_start(e, config.idle_frames) for e in episodes]
     train_eps, val_eps = split_episodes(episodes, config.val_fraction, config.split_seed)
     torch.manual_seed(config.seed)
     policy = policy_class(policy_name)(config, policy_stats(train_eps, config.horizon, config.seed))
     if config.encoders:
         policy.load_pretrained(config.encoders)
+    policy.freeze_encoders()
     policy.to(device)
+    if uses_cached_features(config):
+        attach_features(policy, train_eps + val_eps, cache_dir, progress=progress)
     # fused: on a CPU, AdamW's default loop over tensors takes nearly as long as the backward pass
     optimiser = torch.optim.AdamW(policy.optim_groups(), weight_decay=config.weight_decay, fused=True)
     return policy, optimiser, train_eps, val_eps
@@ -239,7 +269,7 @@ def train(policy_name: str, bags: Path, config, out: Path, cache_dir: Path | Non
     cls = policy_class(policy_name)
     dist = Distributed.start_run(config, "batch_size", out, device)
     device, out, main = dist.device, Path(out), dist.rank == 0
-    policy, optimiser, train_eps, val_eps = setup(policy_name, bags, config, cache_dir, device)
+    policy, optimiser, train_eps, val_eps = setup(policy_name, bags, config, cache_dir, device, progress=progress and main)
     log(f"training {cls.name} ({config.modality}, encoders: {config.encoders or 'random'}) on "
         f"{len(train_eps)} demonstrations, validating on {len(val_eps)}, on {device}"
         + (f" with DDP x {dist.world}" if dist.active else ""))
@@ -270,7 +300,7 @@ def train(policy_name: str, bags: Path, config, out: Path, cache_dir: Path | Non
         start, best, metrics = int(state["step"]), float(state["best"]), json.loads(state["metrics"])
         log(f"resuming from step {start}")
     training_log = TrainingLog(out, start, enabled=main, tensorboard=tensorboard)
-    curve = out.with_suffix(".curve.csv")
+    curve = curve_paths(out)[0]
     if rollouts is not None and main and not start:
         curve.unlink(missing_ok=True)  # a fresh run starts a fresh curve
     wrapped = dist.wrap(policy)
@@ -303,11 +333,10 @@ def train(policy_name: str, bags: Path, config, out: Path, cache_dir: Path | Non
                                            title=f"{cls.name} {config.modality} ({out.stem})", log=bar.write)
             training_log.scalars(step, {"rollout/success_rate": point.success_rate})
             metrics.update(rollout_success_rate=point.success_rate, curve=str(curve))
-            if chosen.step == step:
+            if chosen.step == step:  # the best so far: ``out`` gets it, with the metrics that say so
                 metrics.update(best_step=step, best_success_rate=point.success_rate, best_val_loss=val_loss)
-                save_policy(snapshot, evaluated_model(), {**metrics, "last_step": step, "val_loss": val_loss})
                 kept = out.with_name(out.name + ".tmp")
-                shutil.copyfile(snapshot, kept)
+                save_policy(kept, evaluated_model(), {**metrics, "last_step": step, "val_loss": val_loss})
                 kept.replace(out)
             if not keep_snapshots:
                 snapshot.unlink()

@@ -40,9 +40,16 @@ class PolicyConfig:
         horizon: actions predicted per query.
         encoders: a `vital pretrain` file whose encoders initialise the policy's, or None (random).
         freeze_tactile: keep a pretrained tactile encoder fixed (the authors' code does).
+        freeze_vision: keep the vision encoder(s) fixed too (default: fine-tuned at lr_backbone).
+        cache_features: train on encoder features computed once per frame and cached
+            (`vital.feature_cache`): every encoder is then frozen, random ones included, and a step
+            costs the transformer or UNet alone. Inference runs the same frozen encoders on the
+            live images, so deployment is unchanged.
         steps, batch_size, lr, lr_backbone, weight_decay: optimisation.
         val_every: steps between validation passes; val_samples: validation windows.
         val_fraction, split_seed: the episode split (paper: 80/20); seed: init and sampling.
+        idle_frames: leading frames kept where the operator has not started moving yet (the rest
+            are trimmed, `vital.dataset.trim_idle_start`; -1 keeps all).
         threads: torch CPU threads (0: torch's default).
     """
 
@@ -54,6 +61,8 @@ class PolicyConfig:
     horizon: int = 20
     encoders: str | None = None
     freeze_tactile: bool = True
+    freeze_vision: bool = False
+    cache_features: bool = False
     steps: int = 20000
     batch_size: int = 8
     lr: float = 1e-4
@@ -65,8 +74,11 @@ class PolicyConfig:
     split_seed: int = 0
     seed: int = 0
     threads: int = 0
+    idle_frames: int = 2
 
     def __post_init__(self) -> None:
+        if self.idle_frames < -1:
+            raise ValueError(f"{type(self).__name__}.idle_frames must be >= -1 (-1 keeps all), got {self.idle_frames}")
         if self.modality not in MODALITIES:
             raise ValueError(f"{type(self).__name__}.modality must be one of {', '.join(MODALITIES)}, got {self.modality!r}")
         for name in ("horizon", "steps", "batch_size", "val_every", "val_samples"):
@@ -160,6 +172,33 @@ class Policy(nn.Module):
             if encoder is not None:
                 encoder.to(memory_format=torch.channels_last)
         return self.eval()
+
+    def freeze_encoders(self) -> None:
+        """Fix the encoders the configuration keeps fixed: the vision ones with freeze_vision, a
+        pretrained tactile one with freeze_tactile, and all of them with cache_features."""
+        cfg = self.config
+        if cfg.freeze_vision or cfg.cache_features:
+            for encoder in self.vision_encoders():
+                encoder.requires_grad_(False)
+        if hasattr(self, "tactile_encoder") and (cfg.cache_features or (cfg.freeze_tactile and cfg.encoders)):
+            self.tactile_encoder.requires_grad_(False)
+
+    def image_features(self, batch: dict) -> torch.Tensor:
+        """(B, cameras, 512, h, w): the vision encoders' maps of ``batch["images"]``, or the cached
+        ones the batch carries as ``image_features`` (`vital.feature_cache`)."""
+        if "image_features" in batch:
+            return batch["image_features"]
+        images = self.norm.images(batch["images"])  # (B, C, 3, H, W)
+        encoders = self.vision_encoders()
+        if len(encoders) == 1:  # one encoder shared by the cameras: one call on every image
+            return encoders[0](images.flatten(0, 1)).unflatten(0, images.shape[:2])
+        return torch.stack([encoder(images[:, c]) for c, encoder in enumerate(encoders)], dim=1)
+
+    def tactile_features(self, batch: dict) -> torch.Tensor:
+        """(B, 512, h, w): the tactile encoder's map of ``batch["tactile"]``, or the cached ``tactile_features``."""
+        if "tactile_features" in batch:
+            return batch["tactile_features"]
+        return self.tactile_encoder(self.norm.tactile(batch["tactile"]))
 
     def load_pretrained(self, path: str) -> None:
         """Initialise the encoders from a `vital pretrain` file; freeze the tactile one if configured."""

@@ -21,14 +21,18 @@ CONTACT_DEPTH = 1.0  # px of gel indentation anywhere on the map
 
 
 def main(bags: Path) -> dict:
-    episodes = load_episodes(bags, Preprocessing.of(make_config("act", "cpu", "visuotactile")))
-    lags, before_contact, closed_without, closed_with, contact_frames = [], [], 0, 0, 0
+    # the tactile maps as the cpu profile sees them; cameras are not read (physics-only bags do)
+    prep = Preprocessing.of(make_config("act", "cpu", "visuotactile"))
+    episodes = load_episodes(bags, Preprocessing(cameras=(), tactile_size=prep.tactile_size))
+    lags, pull_leads, before_contact, closed_without, closed_with, contact_frames = [], [], [], 0, 0, 0
     for e in episodes:
         closed = e.goal[:, 3] < CLOSED_BELOW
+        pulling = np.diff(e.goal[:, 3], prepend=e.goal[0, 3]) < -1e-6  # the width goal falling
         touching = e.tactile[..., 0].astype(np.float32).reshape(len(e), -1).max(axis=1) > CONTACT_DEPTH
         if closed.any() and touching.any():
             first_contact = int(np.argmax(touching))
             lags.append(first_contact - int(np.argmax(closed)))
+            pull_leads.append(first_contact - int(np.argmax(pulling)))
             before_contact.append(int(closed[:first_contact].sum()))
         closed_without += int((closed & ~touching).sum())
         closed_with += int((closed & touching).sum())
@@ -36,6 +40,10 @@ def main(bags: Path) -> dict:
     return {"demos": len(episodes), "frames": int(sum(len(e) for e in episodes)),
             "first_contact_after_first_closing_goal_frames": {"median": float(np.median(lags)), "min": min(lags),
                                                               "max": max(lags)},
+            # how many frames before the first contact the width goal starts to fall (the trigger pull)
+            "first_contact_after_pull_start_frames": {"median": float(np.median(pull_leads)), "min": min(pull_leads),
+                                                      "max": max(pull_leads),
+                                                      "distinct": len(set(pull_leads))},
             "closed_goal_frames_before_first_contact_per_demo": {"median": float(np.median(before_contact)),
                                                                  "total": int(sum(before_contact))},
             "closed_goal_frames_without_contact": closed_without, "closed_goal_frames_with_contact": closed_with,

@@ -249,15 +249,13 @@ class ACTPolicy(Policy):
     def _observation_tokens(self, batch: dict) -> list[torch.Tensor]:
         tokens = []
         if self.config.uses_vision:
-            images = self.norm.images(batch["images"])        # (B, C, 3, H, W)
-            b, c = images.shape[:2]
-            feats = self._feature_tokens(self.vision_encoder(images.flatten(0, 1)), self.image_proj,
-                                         self.image_positions)
+            maps = self.image_features(batch)                 # (B, C, 512, h, w)
+            b, c = maps.shape[:2]
+            feats = self._feature_tokens(maps.flatten(0, 1), self.image_proj, self.image_positions)
             feats = feats.view(b, c, -1, feats.shape[-1]) + self.camera_embed.weight[None, :, None, :]
             tokens.append(feats.flatten(1, 2))
         if self.config.uses_tactile:
-            tactile = self.norm.tactile(batch["tactile"])
-            tokens.append(self._feature_tokens(self.tactile_encoder(tactile), self.tactile_proj, self.tactile_positions))
+            tokens.append(self._feature_tokens(self.tactile_features(batch), self.tactile_proj, self.tactile_positions))
         if self.config.objects:
             poses = self.norm.objects(batch["objects"]).unflatten(-1, (-1, 7))   # (B, n_objects, 7)
             tokens.append(self.objects_proj(poses) + self.object_embed.weight)

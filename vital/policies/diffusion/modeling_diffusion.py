@@ -149,11 +149,10 @@ class DiffusionPolicy(Policy):
 
     def _condition(self, batch: dict) -> torch.Tensor:
         parts = [self.norm.state(batch["state"])]
-        if self.config.uses_vision:
-            images = self.norm.images(batch["images"])
-            parts += [encoder(images[:, c]).mean(dim=(-2, -1)) for c, encoder in enumerate(self.camera_encoders)]
+        if self.config.uses_vision:  # each camera's map, average-pooled
+            parts += list(self.image_features(batch).mean(dim=(-2, -1)).unbind(1))
         if self.config.uses_tactile:
-            parts.append(self.tactile_encoder(self.norm.tactile(batch["tactile"])).mean(dim=(-2, -1)))
+            parts.append(self.tactile_features(batch).mean(dim=(-2, -1)))
         if self.config.objects:
             parts.append(self.norm.objects(batch["objects"]))
         return torch.cat(parts, dim=-1)
