@@ -81,6 +81,15 @@ class LabConfig:
             raise ValueError(f"LabConfig.workspace_low {self.workspace_low} must be below workspace_high {self.workspace_high}")
 
 
+def perturb_goal(goal, std: float, rng: np.random.Generator) -> np.ndarray:
+    """A copy of ``goal`` (x, y, z, width) with N(0, std^2) added to x, y and z (m), drawn from
+    ``rng``: the paper's evaluation noise and DART's corrective noise. ``std`` 0 draws nothing."""
+    goal = np.array(goal, dtype=float)
+    if std > 0:
+        goal[:3] += rng.normal(0.0, std, 3)
+    return goal
+
+
 class Lab:
     """One simulated bench; switches task on reset. Not thread-safe."""
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .lab import perturb_goal
 from .tasks import usb_plug as usb
 
 PAD_ABOVE_TCP = 0.0114  # m: finger pad centre above the TCP when the gripper points down
@@ -312,9 +313,7 @@ def run_episode(lab, task: str, seed: int, operator_seed: int | None = None, on_
     noise = np.random.default_rng([seed, 2500])
     info = {"done": False}
     while not info["done"]:
-        goal = operator.act(lab.privileged_state())
-        if goal_noise > 0:
-            goal = goal + np.array([*noise.normal(0.0, goal_noise, 3), 0.0])
+        goal = perturb_goal(operator.act(lab.privileged_state()), goal_noise, noise)
         obs, info = lab.step(goal)
         if on_step is not None:
             on_step(obs, goal, info)

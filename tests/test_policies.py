@@ -1,6 +1,7 @@
 """ACT and Diffusion Policy: shapes, a training step, checkpoints, ensembling, the noise schedule,
 overfitting real demonstrations and rolling out in the lab."""
 
+import dataclasses
 import json
 import math
 import os
@@ -300,3 +301,53 @@ def test_state_modality_reads_the_objects_trains_and_acts_in_the_lab(name, small
     assert result["trials"] == 1 and result["modality"] == "state"
     with pytest.raises(ValueError, match="needs the objects' poses"):
         policy.select_action({"ee_pos": np.zeros(3), "gripper_width": 0.04})
+
+
+@pytest.mark.parametrize("name", list(POLICIES))
+def test_state_modality_reads_each_objects_position_relative_to_the_ee(name, small_bags, tmp_path):
+    """With relative_objects (the default) a policy's object inputs are each world pose plus the
+    object's position minus the EE's, both normalised by the training set's statistics; without
+    it the poses alone, and the network is sized for what it reads."""
+    config = make_config(name, "cpu", "state", overrides=TINY[name])
+    episodes = load_episodes(small_bags, Preprocessing.of(config), tmp_path / "cache")
+    stats = policy_stats(episodes, config.horizon)
+    relative = np.concatenate([(e.objects[..., :3] - e.state[:, None, :3]).reshape(len(e), -1) for e in episodes])
+    assert np.allclose(stats["objects_relative"]["mean"], relative.mean(axis=0), atol=1e-5)
+    assert np.allclose(stats["objects_relative"]["std"], relative.std(axis=0), rtol=1e-3)
+
+    policy = POLICIES[name](config, stats)
+    batch = windows(episodes, [(0, 30), (1, 5)], config)
+    inputs = policy.object_inputs(batch)
+    assert inputs.shape == (2, 4, 10)
+    poses = batch["objects"].unflatten(-1, (-1, 7))
+    by_hand = ((poses[..., :3] - batch["state"][:, None, :3]).flatten(1) - torch.tensor(stats["objects_relative"]["mean"])) \
+        / torch.tensor(stats["objects_relative"]["std"])
+    assert torch.allclose(inputs[..., 7:], by_hand.unflatten(-1, (-1, 3)), atol=1e-5)
+    assert torch.allclose(inputs[..., :7], policy.norm.objects(batch["objects"]).unflatten(-1, (-1, 7)))
+    # the EE moving (objects fixed) changes only the relative part
+    moved = {**batch, "state": batch["state"] + torch.tensor([0.01, 0.0, 0.0, 0.0])}
+    assert torch.equal(policy.object_inputs(moved)[..., :7], inputs[..., :7])
+    assert not torch.allclose(policy.object_inputs(moved)[..., 7:], inputs[..., 7:])
+
+    plain = POLICIES[name](dataclasses.replace(config, relative_objects=False), stats)
+    assert plain.object_inputs(batch).shape == (2, 4, 7)
+    assert plain.predict_chunk(batch).shape == policy.predict_chunk(batch).shape
+
+
+def test_learning_rate_schedules_and_their_checks(small_bags, tmp_path):
+    """lr_schedule=cosine warms up linearly and decays to 0 at the last step; constant holds lr."""
+    rows = {}
+    for schedule in ("constant", "cosine"):
+        config = make_config("act", "cpu", "state", overrides=TINY["act"] + [
+            f"lr_schedule={schedule}", "warmup_steps=2", "steps=8", "val_every=2", "val_samples=4", "lr=1e-3"])
+        train("act", small_bags, config, tmp_path / f"{schedule}.pt", cache_dir=tmp_path / "cache", progress=False,
+              log=lambda *a: None, tensorboard=False)
+        lines = (tmp_path / f"{schedule}.log.csv").read_text().splitlines()[1:]
+        rows[schedule] = [float(line.split(",")[3]) for line in lines]
+    assert rows["constant"] == [1e-3] * 4
+    assert rows["cosine"][0] == pytest.approx(1e-3) and rows["cosine"][-1] == pytest.approx(0.0, abs=1e-9)
+    assert rows["cosine"] == sorted(rows["cosine"], reverse=True)
+    for bad, match in (("lr_schedule=linear", "lr_schedule must be one of"), ("ema_decay=1", "ema_decay must be in"),
+                       ("warmup_steps=-1", "warmup_steps must be >= 0")):
+        with pytest.raises(ValueError, match=match):
+            make_config("act", "cpu", "state", overrides=[bad])

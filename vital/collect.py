@@ -9,7 +9,8 @@ a 10 Hz recording (it is made faster than real time).
 the operator's goal plus Gaussian noise of that std (m) on x, y, z, while the bag records the goal
 the operator intended, so the demos show how to recover from the deviations a learnt policy makes.
 ``cameras`` (default: all six) chooses the rendered cameras; none gives physics-only bags (EE,
-gripper, GelSight, goals and object poses), enough for the state modality and ten times faster.
+gripper, GelSight, goals and object poses), enough for the state modality and about three times
+faster (docs/results/recipe.md).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from sim_bridge import Lab, LabConfig
+from sim_bridge import Lab, LabConfig, perturb_goal
 from sim_bridge.cameras import intrinsics
 from sim_bridge.operators import make_operator
 
@@ -59,9 +60,7 @@ def record_episode(lab: Lab, path: Path, task: str, seed: int, pad: str = "train
             pairs += lm.tactile_messages(ns, obs["tactile"])
         for topic, data in pairs:
             writer.write(topic, ns, data)
-        if dart_noise:
-            goal = goal + np.array([*noise.normal(0.0, dart_noise, 3), 0.0])
-        return lab.step(goal)
+        return lab.step(perturb_goal(goal, dart_noise, noise))
 
     info = {"done": False, "step": 0}
     try:

@@ -352,17 +352,17 @@ def normalisation_stats(episodes: list[Episode], max_frames: int = 2000, seed: i
     tactile = (np.stack([e.tactile[i] for e, i in chunk]) for chunk in chunks)
     stats = {}
     if episodes[0].images.shape[1]:  # loaded with cameras (the state modality reads none)
-        stats["image"] = _channel_stats(images, scale=1 / 255.0)
+        stats["image"] = channel_stats(images, scale=1 / 255.0)
     if episodes[0].tactile.size:  # loaded with the GelSight
-        stats["tactile"] = _channel_stats(tactile)
-    stats["state"] = _channel_stats([np.concatenate([e.state for e in episodes])])
-    stats["goal"] = _channel_stats([np.concatenate([e.goal for e in episodes])])
+        stats["tactile"] = channel_stats(tactile)
+    stats["state"] = channel_stats([np.concatenate([e.state for e in episodes])])
+    stats["goal"] = channel_stats([np.concatenate([e.goal for e in episodes])])
     if all(e.objects is not None for e in episodes):  # loaded with Preprocessing(objects=True)
-        stats["objects"] = _channel_stats([np.concatenate([e.objects.reshape(len(e), -1) for e in episodes])])
+        stats["objects"] = channel_stats([np.concatenate([e.objects.reshape(len(e), -1) for e in episodes])])
     return stats
 
 
-def _channel_stats(arrays, scale: float = 1.0) -> dict[str, list[float]]:
+def channel_stats(arrays, scale: float = 1.0) -> dict[str, list[float]]:
     """Mean and std over every axis but the last of a stream of arrays, summed in float64."""
     count, total, squares = 0, 0.0, 0.0
     for array in arrays:

@@ -107,7 +107,7 @@ def run_trial(policy_path: str, task: str, seed: int, noise: float = 0.0025, pad
     ``device``: where the policy runs (auto|cpu|cuda|cuda:N)."""
     import torch
 
-    from sim_bridge import Lab, LabConfig
+    from sim_bridge import Lab, LabConfig, perturb_goal
 
     from .lab_messages import object_array
     from .messages import as_recorded
@@ -130,8 +130,7 @@ def run_trial(policy_path: str, task: str, seed: int, noise: float = 0.0025, pad
                     obs = {**obs, "images": {name: as_recorded(rgb) for name, rgb in obs["images"].items()}}
                 if cfg.objects:  # as /sim/object_poses carries them
                     obs = {**obs, "objects": object_array(task, lab.privileged_state()["objects"])}
-                goal = np.array(policy.select_action(obs), dtype=float)
-                goal[:3] += rng.normal(0.0, noise, 3) if noise > 0 else 0.0
+                goal = perturb_goal(policy.select_action(obs), noise, rng)
                 obs, info = lab.step(goal)
                 strains.append(tangential_strain(obs["tactile"]))
                 reached = {k: reached.get(k, False) or v for k, v in lab.milestones().items()}

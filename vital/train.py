@@ -31,9 +31,9 @@ from tqdm import tqdm
 
 from .config import from_json, load_resume_state, load_saved, to_json, with_overrides
 from .curves import curve_paths
-from .dataset import Episode, Preprocessing, load_episodes, normalisation_stats, split_episodes, trim_idle_start
+from .dataset import (Episode, Preprocessing, channel_stats, load_episodes, normalisation_stats, split_episodes,
+                      trim_idle_start)
 from .policies import PROFILES, Policy, policy_class
-from .feature_cache import attach_features
 from .device import Distributed, autocast, cpu_state_dict, grad_scaler, resolve_device, to_device
 from .loader import step_loader
 
@@ -63,6 +63,9 @@ def policy_stats(episodes: list[Episode], horizon: int, seed: int = 0) -> dict:
     relative = np.concatenate(relative)
     stats["relative"] = {"mean": relative.mean(axis=0).tolist(),
                          "std": np.maximum(relative.std(axis=0), 1e-3).tolist()}
+    if "objects" in stats:  # the objects' positions relative to the EE (`Policy.object_inputs`)
+        stats["objects_relative"] = channel_stats(
+            [(e.objects[..., :3] - e.state[:, None, :3]).reshape(len(e), -1) for e in episodes])
     return stats
 
 
@@ -196,6 +199,8 @@ def setup(policy_name: str, bags: Path, config, cache_dir: Path | None = None,
     policy.freeze_encoders()
     policy.to(device)
     if uses_cached_features(config):
+        from .feature_cache import attach_features  # only runs on cached features need it
+
         attach_features(policy, train_eps + val_eps, cache_dir, progress=progress)
     # fused: on a CPU, AdamW's default loop over tensors takes nearly as long as the backward pass
     optimiser = torch.optim.AdamW(policy.optim_groups(), weight_decay=config.weight_decay, fused=True)
@@ -273,12 +278,11 @@ def train(policy_name: str, bags: Path, config, out: Path, cache_dir: Path | Non
     log(f"training {cls.name} ({config.modality}, encoders: {config.encoders or 'random'}) on "
         f"{len(train_eps)} demonstrations, validating on {len(val_eps)}, on {device}"
         + (f" with DDP x {dist.world}" if dist.active else ""))
-    warmup = getattr(config, "warmup_steps", 0)
-    schedule = (get_cosine_schedule_with_warmup(optimiser, warmup, config.steps) if cls.name == "diffusion"
-                else get_constant_schedule_with_warmup(optimiser, warmup))
+    schedule = (get_cosine_schedule_with_warmup(optimiser, config.warmup_steps, config.steps)
+                if config.lr_schedule == "cosine" else get_constant_schedule_with_warmup(optimiser, config.warmup_steps))
     scaler = grad_scaler(device)
     ema = None
-    if getattr(config, "ema_decay", 0.0) > 0:
+    if config.ema_decay > 0:
         ema = torch.optim.swa_utils.AveragedModel(policy, multi_avg_fn=torch.optim.swa_utils.get_ema_multi_avg_fn(config.ema_decay))
     val_picks = random_picks(val_eps, config.val_samples, np.random.default_rng([config.seed, 10**9])) if val_eps else []
 

@@ -27,6 +27,7 @@ PAPER_MODALITIES = ("vision", "visuotactile", "tactile")
 # "state": privileged simulation state (EE, gripper, the objects' poses), no images: a baseline that
 # checks the data, action encoding and control path, not a deployable policy (sim-only input)
 MODALITIES = (*PAPER_MODALITIES, "state")
+LR_SCHEDULES = ("constant", "cosine")
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,12 @@ class PolicyConfig:
             costs the transformer or UNet alone. Inference runs the same frozen encoders on the
             live images, so deployment is unchanged.
         steps, batch_size, lr, lr_backbone, weight_decay: optimisation.
+        lr_schedule: "constant" or "cosine" (decay to 0 at ``steps``), after ``warmup_steps`` of
+            linear warm-up.
+        ema_decay: an exponential moving average of the weights, evaluated and saved instead of
+            the raw ones (0: off).
+        relative_objects: the state modality also reads each object's position relative to the
+            EE (object xyz - EE xyz), beside its world pose.
         val_every: steps between validation passes; val_samples: validation windows.
         val_fraction, split_seed: the episode split (paper: 80/20); seed: init and sampling.
         idle_frames: leading frames kept where the operator has not started moving yet (the rest
@@ -68,6 +75,10 @@ class PolicyConfig:
     lr: float = 1e-4
     lr_backbone: float = 1e-5
     weight_decay: float = 1e-4
+    lr_schedule: str = "constant"
+    warmup_steps: int = 0
+    ema_decay: float = 0.0
+    relative_objects: bool = True
     val_every: int = 500
     val_samples: int = 256
     val_fraction: float = 0.2
@@ -84,6 +95,13 @@ class PolicyConfig:
         for name in ("horizon", "steps", "batch_size", "val_every", "val_samples"):
             if getattr(self, name) < (0 if name == "steps" else 1):
                 raise ValueError(f"{type(self).__name__}.{name} has an invalid value: {getattr(self, name)!r}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"{type(self).__name__}.lr_schedule must be one of {', '.join(LR_SCHEDULES)}, "
+                             f"got {self.lr_schedule!r}")
+        if not 0 <= self.ema_decay < 1:
+            raise ValueError(f"{type(self).__name__}.ema_decay must be in [0, 1), got {self.ema_decay}")
+        if self.warmup_steps < 0:
+            raise ValueError(f"{type(self).__name__}.warmup_steps must be >= 0, got {self.warmup_steps}")
         for name in ("lr", "lr_backbone"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{type(self).__name__}.{name} must be positive, got {getattr(self, name)!r}")
@@ -122,6 +140,9 @@ class Normalisation(nn.Module):
 
     def objects(self, x: torch.Tensor) -> torch.Tensor:  # (..., n_objects * 7)
         return (x - self.objects_mean) / self.objects_std
+
+    def objects_relative(self, x: torch.Tensor) -> torch.Tensor:  # (..., n_objects * 3)
+        return (x - self.objects_relative_mean) / self.objects_relative_std
 
 
 class Policy(nn.Module):
@@ -193,6 +214,15 @@ class Policy(nn.Module):
         if len(encoders) == 1:  # one encoder shared by the cameras: one call on every image
             return encoders[0](images.flatten(0, 1)).unflatten(0, images.shape[:2])
         return torch.stack([encoder(images[:, c]) for c, encoder in enumerate(encoders)], dim=1)
+
+    def object_inputs(self, batch: dict) -> torch.Tensor:
+        """(B, n_objects, 7 or 10): each object's normalised world pose and, with relative_objects,
+        its normalised position relative to the EE (what a grasp or a placement is aimed by)."""
+        parts = [self.norm.objects(batch["objects"]).unflatten(-1, (-1, 7))]
+        if self.config.relative_objects:
+            relative = batch["objects"].unflatten(-1, (-1, 7))[..., :3] - batch["state"][:, None, :3]
+            parts.append(self.norm.objects_relative(relative.flatten(1)).unflatten(-1, (-1, 3)))
+        return torch.cat(parts, dim=-1)
 
     def tactile_features(self, batch: dict) -> torch.Tensor:
         """(B, 512, h, w): the tactile encoder's map of ``batch["tactile"]``, or the cached ``tactile_features``."""

@@ -213,8 +213,8 @@ class ACTPolicy(Policy):
             self.tactile_proj = nn.Conv2d(FEATURE_DIM, d, 1)
             self.register_buffer("tactile_positions", sine_positions_2d(*feature_map_size(*config.tactile_size), d),
                                  persistent=False)
-        if config.objects:  # the state modality: one token per object pose (x, y, z, qw, qx, qy, qz)
-            self.objects_proj = nn.Linear(7, d)
+        if config.objects:  # the state modality: one token per object: pose (x, y, z, qw, qx, qy, qz)
+            self.objects_proj = nn.Linear(10 if config.relative_objects else 7, d)  # and position - EE's
             self.object_embed = nn.Embedding(len(stats["objects"]["mean"]) // 7, d)
         self.state_proj = nn.Linear(STATE_DIM, d)
         self.latent_proj = nn.Linear(config.latent_dim, d)
@@ -257,8 +257,7 @@ class ACTPolicy(Policy):
         if self.config.uses_tactile:
             tokens.append(self._feature_tokens(self.tactile_features(batch), self.tactile_proj, self.tactile_positions))
         if self.config.objects:
-            poses = self.norm.objects(batch["objects"]).unflatten(-1, (-1, 7))   # (B, n_objects, 7)
-            tokens.append(self.objects_proj(poses) + self.object_embed.weight)
+            tokens.append(self.objects_proj(self.object_inputs(batch)) + self.object_embed.weight)
         return tokens
 
     def _relative_actions(self, batch: dict) -> torch.Tensor:

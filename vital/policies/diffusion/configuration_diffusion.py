@@ -22,8 +22,7 @@ class DiffusionConfig(PolicyConfig):
         train_timesteps, inference_steps, beta_schedule, clip_sample, sampler: DDPM with 100
             training steps, squaredcos_cap_v2, clipped samples, epsilon prediction; 10 denoising
             steps at inference with DDPM or DDIM.
-        warmup_steps: linear warm-up before the cosine learning-rate schedule (500).
-        ema_decay: EMA of the weights for evaluation (0: off).
+        lr_schedule, warmup_steps: cosine after 500 warm-up steps (Diffusion Policy's).
     """
 
     horizon: int = 20
@@ -37,8 +36,8 @@ class DiffusionConfig(PolicyConfig):
     beta_schedule: str = "squaredcos_cap_v2"
     clip_sample: bool = True
     sampler: str = "ddpm"
+    lr_schedule: str = "cosine"
     warmup_steps: int = 500
-    ema_decay: float = 0.0
     lr: float = 1e-4
     lr_backbone: float = 1e-4
     weight_decay: float = 1e-6
@@ -53,8 +52,6 @@ class DiffusionConfig(PolicyConfig):
         if self.horizon % 2 ** (len(self.down_dims) - 1):
             raise ValueError(f"DiffusionConfig.horizon ({self.horizon}) must divide by 2^(levels - 1) "
                              f"= {2 ** (len(self.down_dims) - 1)} for the UNet")
-        if not 0 <= self.ema_decay < 1:
-            raise ValueError(f"DiffusionConfig.ema_decay must be in [0, 1), got {self.ema_decay}")
 
 
 PROFILES = {

@@ -140,7 +140,8 @@ class DiffusionPolicy(Policy):
             self.tactile_encoder = ResNet18()
             cond_dim += FEATURE_DIM
         if config.objects:
-            cond_dim += len(stats["objects"]["mean"])  # the normalised poses join the condition as they are
+            n_objects = len(stats["objects"]["mean"]) // 7  # the normalised poses (and positions - EE's) as they are
+            cond_dim += n_objects * (10 if config.relative_objects else 7)
         self.unet = ConditionalUnet1D(ACTION_DIM, cond_dim, config.down_dims, config.kernel_size, config.n_groups,
                                       config.step_embed_dim)
         self.train_scheduler = make_scheduler(config)
@@ -154,7 +155,7 @@ class DiffusionPolicy(Policy):
         if self.config.uses_tactile:
             parts.append(self.tactile_features(batch).mean(dim=(-2, -1)))
         if self.config.objects:
-            parts.append(self.norm.objects(batch["objects"]))
+            parts.append(self.object_inputs(batch).flatten(1))
         return torch.cat(parts, dim=-1)
 
     def _to_unit(self, goal: torch.Tensor) -> torch.Tensor:
