@@ -4,6 +4,7 @@ whether they run in one process or in workers, and videos of chosen trials that 
 import imageio.v2 as imageio
 import numpy as np
 import pytest
+import torch
 
 from vital.evaluate import Trial, evaluate, summarize, tangential_strain, wilson_interval
 
@@ -36,7 +37,14 @@ def test_tangential_strain_is_the_mean_magnitude():
 
 
 def test_seeded_trials_repeat_in_workers(tiny_act):
+    """Same trials in one process or two; in-process trials give the caller its torch threads back
+    (a training run's rollout checks must not leave it on one core)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(3)
     one = evaluate(tiny_act, "usb_plug", trials=2, workers=1, max_steps=8)
+    threads_after = torch.get_num_threads()
+    torch.set_num_threads(before)
+    assert threads_after == 3
     two = evaluate(tiny_act, "usb_plug", trials=2, workers=2, max_steps=8)
     assert one["per_trial"] == two["per_trial"]
     assert [t["seed"] for t in one["per_trial"]] == [1000, 1001]

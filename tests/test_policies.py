@@ -151,11 +151,12 @@ def test_planning_ahead_in_the_background_acts_as_in_the_foreground(episodes):
 
 # Diffusion Policy learns the denoising far more slowly than ACT its regression: after 1000 steps its
 # sampled goals are still 7 cm off, after 2000 within 4.1 cm (with the wrist camera alone, 11 cm). To
-# keep it short its inputs are 16 x 24, and it validates (so writes its checkpoints, weights and
-# optimiser state) every 200 steps, not 25.
+# keep it short (three ResNet-18s' backward made it 0.7-1 s a step) it trains on cached features of its
+# frozen random encoders, as `cache_features` cells do, and validates (so writes its checkpoints,
+# weights and optimiser state) every 200 steps, not 25.
 @pytest.mark.parametrize("name, steps, threshold, tolerance, extra", [
     ("act", 100, 0.5, 0.04, []),
-    ("diffusion", 2000, 0.08, 0.05, ["image_size=16x24", "tactile_size=16x24", "val_every=200"])])
+    ("diffusion", 2000, 0.08, 0.05, ["cache_features=true", "val_every=200"])])
 def test_overfits_one_demonstration_and_follows_it_in_the_lab(name, steps, threshold, tolerance, extra, small_bags,
                                                               tmp_path):
     """Loss (mean of the last val_every steps, 25 or 200; ACT: L1 + 10 KL, DP: noise MSE) falls below the threshold,
@@ -335,7 +336,8 @@ def test_state_modality_reads_each_objects_position_relative_to_the_ee(name, sma
 
 
 def test_learning_rate_schedules_and_their_checks(small_bags, tmp_path):
-    """lr_schedule=cosine warms up linearly and decays to 0 at the last step; constant holds lr."""
+    """lr_schedule=cosine warms up linearly and decays to 0 at the last step; constant holds lr. A cosine
+    run is not carried on to another length (its decay was laid out over the first)."""
     rows = {}
     for schedule in ("constant", "cosine"):
         config = make_config("act", "cpu", "state", overrides=TINY["act"] + [
@@ -347,6 +349,11 @@ def test_learning_rate_schedules_and_their_checks(small_bags, tmp_path):
     assert rows["constant"] == [1e-3] * 4
     assert rows["cosine"][0] == pytest.approx(1e-3) and rows["cosine"][-1] == pytest.approx(0.0, abs=1e-9)
     assert rows["cosine"] == sorted(rows["cosine"], reverse=True)
+    longer = make_config("act", "cpu", "state", overrides=TINY["act"] + [
+        "lr_schedule=cosine", "warmup_steps=2", "steps=12", "val_every=2", "val_samples=4", "lr=1e-3"])
+    with pytest.raises(ValueError, match="made for steps=8 and its cosine learning-rate schedule"):
+        train("act", small_bags, longer, tmp_path / "cosine.pt", cache_dir=tmp_path / "cache", progress=False,
+              log=lambda *a: None, tensorboard=False)
     for bad, match in (("lr_schedule=linear", "lr_schedule must be one of"), ("ema_decay=1", "ema_decay must be in"),
                        ("warmup_steps=-1", "warmup_steps must be >= 0")):
         with pytest.raises(ValueError, match=match):

@@ -295,6 +295,12 @@ def test_full_disk_ends_the_recorders_episode_and_keeps_finished_ones(tiny_disk)
     teleop = node("teleop_node", "operator:=keyboard", stdin=subprocess.PIPE)
     first, second = (tiny_disk / "usb_plug" / f"episode_{i:04d}" for i in (0, 1))
 
+    def maps_flowing() -> bool:  # under load gelsight_node can come up after the first episode started
+        probe, out = monitor(tiny_disk.parent, [t.TACTILE_STRAIN], duration=2)
+        assert probe.wait(60) == 0
+        return bool(json.loads(out.read_text())[t.TACTILE_STRAIN])
+
+    wait_for(maps_flowing, 120, "the GelSight maps to flow")
     press_until(teleop, "1", lambda: list(first.glob("*.mcap")), 60, "the first episode to start")
     time.sleep(1.0)  # ~1 MB of tactile maps
     press_until(teleop, "2", lambda: bags.is_finished(first), 20, "the first episode to finish")

@@ -103,4 +103,9 @@ def load_resume_state(path: Path, config) -> dict | None:
     if resumable(state["config"]) != resumable(to_json(config)):
         raise ValueError(f"{path} was made with another configuration (only {', '.join(RUN_FIELDS)} may change); "
                          "delete it or use the same one")
+    saved_steps = json.loads(state["config"]).get("steps")
+    schedule = getattr(config, "lr_schedule", "constant")
+    if schedule != "constant" and saved_steps != config.steps:  # its learning rates were laid out over the old length
+        raise ValueError(f"{path} was made for steps={saved_steps} and its {schedule} learning-rate schedule decays "
+                         f"over them; resume with steps={saved_steps} (or lr_schedule=constant from the start)")
     return state

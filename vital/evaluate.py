@@ -107,14 +107,24 @@ def run_trial(policy_path: str, task: str, seed: int, noise: float = 0.0025, pad
     ``device``: where the policy runs (auto|cpu|cuda|cuda:N)."""
     import torch
 
+    from .train import load_policy
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # one trial per core; given back after, so in-process rollout checks leave training's
+    try:
+        return _rollout(load_policy(policy_path, device=device), task, seed, noise, pad, max_steps, video,
+                        plan_ahead, on_step)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _rollout(policy, task: str, seed: int, noise: float, pad: str, max_steps: int, video: str | None,
+             plan_ahead: int, on_step) -> Trial:
     from sim_bridge import Lab, LabConfig, perturb_goal
 
     from .lab_messages import object_array
     from .messages import as_recorded
-    from .train import load_policy
 
-    torch.set_num_threads(1)
-    policy = load_policy(policy_path, device=device)
     if plan_ahead:
         policy.plan_ahead(plan_ahead, background=False)
     cfg = policy.config

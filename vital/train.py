@@ -199,7 +199,7 @@ def setup(policy_name: str, bags: Path, config, cache_dir: Path | None = None,
     policy.freeze_encoders()
     policy.to(device)
     if uses_cached_features(config):
-        from .feature_cache import attach_features  # only runs on cached features need it
+        from .feature_cache import attach_features  # needed only by runs on cached features
 
         attach_features(policy, train_eps + val_eps, cache_dir, progress=progress)
     # fused: on a CPU, AdamW's default loop over tensors takes nearly as long as the backward pass
