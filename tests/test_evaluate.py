@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from vital.evaluate import Trial, evaluate, summarize, tangential_strain, wilson_interval
+from vital.evaluate import Trial, evaluate, run_trial, summarize, tangential_strain, wilson_interval
 
 
 def test_wilson_interval_known_values():
@@ -50,6 +50,26 @@ def test_seeded_trials_repeat_in_workers(tiny_act):
     assert [t["seed"] for t in one["per_trial"]] == [1000, 1001]
     assert all(t["steps"] == 8 and t["reason"] == "step limit" for t in one["per_trial"])
     assert one["pad"] == "test" and one["noise"] == 0.0025
+    assert one["overrides"] == [] and one["deployment"] == {"ensembling": "newest", "ensemble_k": 0.25}
+
+
+def test_deployment_settings_reach_every_trial_and_the_record(tiny_act):
+    """`vital eval --set`: a trial runs the changed ensembling (the same seed's goals differ from the
+    checkpoint's own once a second chunk is blended in), in workers too, and the record says what ran."""
+    def goals(*overrides):
+        seen = []
+        run_trial(str(tiny_act), "usb_plug", 1000, noise=0.0, max_steps=6, overrides=overrides,
+                  on_step=lambda lab, goal, info: seen.append(goal))
+        return np.array(seen)
+
+    own, smooth = goals(), goals("ensemble_k=0.01")
+    np.testing.assert_array_equal(own[0], smooth[0])  # one chunk: nothing to blend
+    assert not np.allclose(own[1:], smooth[1:])
+    record = evaluate(tiny_act, "usb_plug", trials=2, workers=2, max_steps=4, overrides=("ensemble_k=0.01",))
+    assert record["overrides"] == ["ensemble_k=0.01"]
+    assert record["deployment"] == {"ensembling": "newest", "ensemble_k": 0.01}
+    with pytest.raises(ValueError, match="hidden_dim cannot change on a trained act policy"):
+        evaluate(tiny_act, "usb_plug", trials=1, overrides=("hidden_dim=8",))
 
 
 def test_a_filmed_trial_has_a_frame_per_step_and_the_same_numbers(tiny_act, tmp_path):

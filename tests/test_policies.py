@@ -78,6 +78,18 @@ def test_checkpoint_round_trip_and_modality_check(name, episodes, tmp_path):
     assert torch.allclose(a, b)
     with pytest.raises(ValueError, match="visuotactile .* cannot run as vision"):
         load_policy(path, modality="vision")
+    # deployment settings change on the checkpoint (same weights, another way of acting); nothing else does
+    settings = {"act": ["ensembling=oldest", "ensemble_k=0.01"],
+                "diffusion": ["n_action_steps=2", "inference_steps=4", "sampler=ddim"]}[name]
+    changed = load_policy(path, overrides=settings)
+    assert [f"{k}={getattr(changed.config, k)}" for k in changed.config.DEPLOYMENT_FIELDS] == settings
+    assert all(torch.equal(a, b) for a, b in zip(changed.state_dict().values(), loaded.state_dict().values()))
+    if name == "act":
+        assert (changed.ensembler.k, changed.ensembler.order) == (0.01, "oldest")
+    else:
+        assert changed.chunks.execute == 2 and type(changed.sampler).__name__ == "DDIMScheduler"
+    with pytest.raises(ValueError, match=f"horizon cannot change on a trained {name} policy"):
+        load_policy(path, overrides=["horizon=5"])
     torch.save({"weights": {}}, tmp_path / "other.pt")
     with pytest.raises(ValueError, match="other.pt is not a `vital train` policy checkpoint"):
         load_policy(tmp_path / "other.pt")

@@ -19,12 +19,13 @@ def test_policy_drives_the_arm_holds_without_a_camera_and_resumes(tiny_act, tmp_
     gelsight = node("gelsight_node")
     cameras = node(*CAMERAS)
     probe, out = monitor(tmp_path, [t.EE_POSE, t.GOAL_POSE], duration=120)
-    policy = node("policy_node", f"policy:={tiny_act}", "noise_std:=0.0025")
+    policy = node("policy_node", f"policy:={tiny_act}", "noise_std:=0.0025", "overrides:=['ensemble_k=0.01']")
     log: list[str] = []
     threading.Thread(target=lambda: log.extend(iter(policy.stdout.readline, "")), daemon=True).start()
     said = lambda text: lambda: any(text in line for line in log)  # noqa: E731
 
     wait_for(said("resuming the policy"), 60, "policy_node to drive once every stream arrives")
+    assert said("act (visuotactile, ensembling=newest ensemble_k=0.01)")()  # a deployment setting from its parameter
     time.sleep(3.0)
     cameras.send_signal(signal.SIGINT)
     cameras.wait(15)

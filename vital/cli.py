@@ -199,7 +199,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     result = evaluate(Path(args.policy), args.task, trials=args.trials, noise=args.noise, pad=args.pad,
                       first_seed=args.first_seed, workers=args.workers,
                       video_dir=Path(args.video) if args.video else None, video_seeds=video_seeds,
-                      plan_ahead=args.plan_ahead, device=args.device)
+                      plan_ahead=args.plan_ahead, device=args.device, overrides=tuple(args.set))
     if args.json:
         _print_json(result)
     else:
@@ -304,6 +304,9 @@ def _add_learning_commands(sub, bench_sub) -> None:
     ev.add_argument("--video-seeds", metavar="SEEDS", help="trial seeds to film, e.g. 1000,1003 (default: the first trial's)")
     ev.add_argument("--plan-ahead", type=int, default=0, metavar="TICKS",
                     help="plan queued chunks (DP) this many ticks ahead, as policy_node does (its default: 2)")
+    ev.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="change a deployment setting of the checkpoint (repeatable): ACT ensembling, ensemble_k; "
+                         "DP n_action_steps, inference_steps, sampler")
     ev.add_argument("--json", action="store_true")
     _add_device(ev)
     ev.set_defaults(func=_cmd_eval)

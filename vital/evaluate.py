@@ -99,12 +99,13 @@ class TrialVideo:
 
 def run_trial(policy_path: str, task: str, seed: int, noise: float = 0.0025, pad: str = "test",
               max_steps: int = 300, video: str | None = None, plan_ahead: int = 0, on_step=None,
-              device: str = "cpu") -> Trial:
+              device: str = "cpu", overrides: tuple[str, ...] = ()) -> Trial:
     """One seeded rollout of the policy in a fresh lab; with ``video`` (a path) also its MP4. With
     ``plan_ahead`` (ticks) queued chunks are planned ahead as policy_node does (`ChunkQueue`); the
     lab waits for each step, so planning in the foreground gives the node's goals. ``on_step(lab,
     goal, info)``, if given, is called after each step (analyses that look inside a rollout).
-    ``device``: where the policy runs (auto|cpu|cuda|cuda:N)."""
+    ``device``: where the policy runs (auto|cpu|cuda|cuda:N). ``overrides``: deployment settings
+    (`load_policy`)."""
     import torch
 
     from .train import load_policy
@@ -112,7 +113,7 @@ def run_trial(policy_path: str, task: str, seed: int, noise: float = 0.0025, pad
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # one trial per core; given back after, so in-process rollout checks leave training's
     try:
-        return _rollout(load_policy(policy_path, device=device), task, seed, noise, pad, max_steps, video,
+        return _rollout(load_policy(policy_path, device=device, overrides=overrides), task, seed, noise, pad, max_steps, video,
                         plan_ahead, on_step)
     finally:
         torch.set_num_threads(threads)
@@ -188,22 +189,24 @@ def video_paths(video_dir: Path | None, video_seeds, task: str, seeds: range) ->
 
 def evaluate(policy_path: Path, task: str, trials: int = 20, noise: float = 0.0025, pad: str = "test",
              first_seed: int = 1000, workers: int = 2, max_steps: int = 300, video_dir: Path | None = None,
-             video_seeds=None, plan_ahead: int = 0, device: str = "cpu") -> dict:
+             video_seeds=None, plan_ahead: int = 0, device: str = "cpu", overrides: tuple[str, ...] = ()) -> dict:
     """``trials`` rollouts with seeds first_seed, first_seed + 1, ... (distinct from the demos'
     seeds by default), in ``workers`` processes. With ``video_dir``, the trials whose seeds are in
     ``video_seeds`` (default: the first trial's) are also filmed there as <task>_seed<seed>.mp4.
-    ``plan_ahead``, ``device``: see `run_trial`."""
+    ``plan_ahead``, ``device``, ``overrides``: see `run_trial`; the record names the overrides and
+    the deployment settings they gave."""
     from .device import resolve_device
     from .train import load_policy
 
     device = str(resolve_device(device))  # a clear error before any worker starts, as for the checkpoint
-    policy = load_policy(policy_path)
+    overrides = tuple(overrides)
+    policy = load_policy(policy_path, overrides=overrides)
     if plan_ahead:
         policy.plan_ahead(plan_ahead, background=False)
     seeds = range(first_seed, first_seed + trials)
     videos = video_paths(video_dir, video_seeds, task, seeds)
     jobs = [dict(policy_path=str(policy_path), task=task, seed=seed, noise=noise, pad=pad, max_steps=max_steps,
-                 video=videos.get(seed), plan_ahead=plan_ahead, device=device) for seed in seeds]
+                 video=videos.get(seed), plan_ahead=plan_ahead, device=device, overrides=overrides) for seed in seeds]
     if workers > 1:
         with multiprocessing.get_context("spawn").Pool(workers) as pool:
             results = pool.map(_trial, jobs)
@@ -211,4 +214,6 @@ def evaluate(policy_path: Path, task: str, trials: int = 20, noise: float = 0.00
         results = [_trial(job) for job in jobs]
     return {"policy": str(policy_path), "kind": policy.name, "modality": policy.config.modality, "task": task,
             "noise": noise, "pad": pad, "first_seed": first_seed, "plan_ahead": plan_ahead, "device": device,
+            "overrides": list(overrides),
+            "deployment": {k: getattr(policy.config, k) for k in policy.config.DEPLOYMENT_FIELDS},
             **summarize(results)}

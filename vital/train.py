@@ -136,12 +136,20 @@ def save_policy(path: Path, policy: Policy, metrics: dict) -> None:
                 "weights": cpu_state_dict(policy)}, path)
 
 
-def load_policy(path: Path, modality: str | None = None, device: str | torch.device = "cpu") -> Policy:
+def load_policy(path: Path, modality: str | None = None, device: str | torch.device = "cpu",
+                overrides: list[str] | tuple[str, ...] = ()) -> Policy:
     """A trained policy on ``device``, ready for inference (`Policy.for_inference`). ``modality``,
-    when given, must match the checkpoint's."""
+    when given, must match the checkpoint's. ``overrides`` (``key=value``) change its deployment
+    settings, the config's ``DEPLOYMENT_FIELDS`` (ACT's ensembling, DP's re-planning and sampler)."""
     blob = load_saved(path, "vital_policy", "policy checkpoint", "vital train")
     cls = policy_class(blob["policy"])
     config = from_json(cls.config_class, blob["config"])
+    for item in overrides:
+        key = item.partition("=")[0].strip().replace("-", "_")
+        if key not in cls.config_class.DEPLOYMENT_FIELDS:
+            raise ValueError(f"{key} cannot change on a trained {cls.name} policy: it shaped what the policy learnt "
+                             f"(deployment settings: {', '.join(cls.config_class.DEPLOYMENT_FIELDS)})")
+    config = with_overrides(config, list(overrides))
     if modality is not None and modality != config.modality:
         raise ValueError(f"{path} is a {config.modality} {cls.name} policy; it cannot run as {modality}")
     policy = cls(config, json.loads(blob["stats"]))

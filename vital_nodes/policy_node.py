@@ -47,13 +47,14 @@ class PolicyNode(Node):
         self.declare_parameter("plan_ahead", 2)  # ticks; DP's re-plan takes longer than one tick here
         self.declare_parameter("observation_log", "")
         self.declare_parameter("device", "auto")  # auto|cpu|cuda|cuda:N; auto = CUDA when available
+        self.declare_parameter("overrides", [""])  # key=value deployment settings, as `vital eval --set`
         p = lambda name: self.get_parameter(name).value  # noqa: E731
         if not p("policy"):
             raise ValueError("policy_node: the policy parameter (a `vital train` checkpoint) is required")
         if p("noise_std") < 0 or p("rate_hz") <= 0 or p("stale_after") <= 0:
             raise ValueError("policy_node: noise_std must be >= 0, rate_hz and stale_after > 0")
         torch.set_num_threads(p("threads"))
-        self.policy = load_policy(p("policy"), device=p("device"))
+        self.policy = load_policy(p("policy"), device=p("device"), overrides=[x for x in p("overrides") if x])
         if self.policy.chunks is not None:
             self.policy.plan_ahead(p("plan_ahead"), background=True)
         cfg = self.policy.config
@@ -86,8 +87,9 @@ class PolicyNode(Node):
         self.holding, self._reported = True, []  # hold until every stream has arrived
         self.create_timer(1.0 / p("rate_hz"), self._step)
         ahead = f", planning {p('plan_ahead')} ticks ahead" if self.policy.chunks is not None else ""
-        self.get_logger().info(f"{self.policy.name} ({cfg.modality}) from {p('policy')} on {self.policy.device}, "
-                               f"noise {self.noise_std} m{ahead}, listening to {len(streams)} streams")
+        settings = " ".join(f"{k}={getattr(cfg, k)}" for k in cfg.DEPLOYMENT_FIELDS)
+        self.get_logger().info(f"{self.policy.name} ({cfg.modality}, {settings}) from {p('policy')} on "
+                               f"{self.policy.device}, noise {self.noise_std} m{ahead}, listening to {len(streams)} streams")
 
     def _on_message(self, topic: str, data: bytes) -> None:
         self.latest[topic] = (time.monotonic(), msg.deserialize(data, t.TYPES[topic]))

@@ -60,6 +60,10 @@ class PolicyConfig:
         threads: torch CPU threads (0: torch's default).
     """
 
+    # what `load_policy(overrides=...)` (`vital eval --set`, policy_node's `set`) may change on a trained
+    # policy: how it acts from what it learnt; each policy's config names its own
+    DEPLOYMENT_FIELDS = ()
+
     modality: str = "visuotactile"
     cameras: tuple[str, ...] = CAMERA_NAMES
     image_size: tuple[int, int] = (240, 320)

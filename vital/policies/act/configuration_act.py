@@ -21,7 +21,12 @@ class ACTConfig(PolicyConfig):
             ones are multiplied by exp(-ensemble_k) per step), "oldest" (the original ACT order:
             the oldest prediction weighs most) or "none" (execute each chunk in full).
         ensemble_k: 0.25 (paper); the original ACT used 0.01.
+
+    ``ensembling`` and ``ensemble_k`` shape how a trained policy acts, not what it learnt: they may
+    change on a checkpoint (`DEPLOYMENT_FIELDS`).
     """
+
+    DEPLOYMENT_FIELDS = ("ensembling", "ensemble_k")
 
     horizon: int = 30
     hidden_dim: int = 512

@@ -23,7 +23,12 @@ class DiffusionConfig(PolicyConfig):
             training steps, squaredcos_cap_v2, clipped samples, epsilon prediction; 10 denoising
             steps at inference with DDPM or DDIM.
         lr_schedule, warmup_steps: cosine after 500 warm-up steps (Diffusion Policy's).
+
+    ``n_action_steps``, ``inference_steps`` and ``sampler`` shape how a trained policy acts, not
+    what it learnt: they may change on a checkpoint (`DEPLOYMENT_FIELDS`).
     """
+
+    DEPLOYMENT_FIELDS = ("n_action_steps", "inference_steps", "sampler")
 
     horizon: int = 20
     n_action_steps: int = 8
