@@ -18,6 +18,7 @@ from sim_bridge import Lab, LabConfig
 from vital.dataset import Preprocessing, load_episodes
 from vital.policies import POLICIES
 from vital.policies.act.modeling_act import TemporalEnsembler
+from vital.policies.augment import random_shift
 from vital.policies.base import PAPER_MODALITIES as MODALITIES
 from vital.policies.diffusion.modeling_diffusion import make_scheduler
 from vital.train import load_policy, make_config, policy_stats, save_policy, train, windows
@@ -98,6 +99,33 @@ def test_checkpoint_round_trip_and_modality_check(name, episodes, tmp_path):
         load_policy(tmp_path / "cut.pt")
     with pytest.raises(ValueError, match="policy checkpoint .*missing.pt does not exist"):
         load_policy(tmp_path / "missing.pt")
+
+
+def test_random_shift_moves_each_image_in_training_and_none_at_evaluation(episodes):
+    """Each shifted image is a window of the border-repeated image at its own offset, every offset
+    in [-pad, pad] occurs; a policy shifts its cameras only in training mode."""
+    image = torch.arange(25, dtype=torch.float32).view(1, 1, 5, 5).expand(64, 2, 5, 5)
+    shifted = random_shift(image, 1, torch.Generator().manual_seed(0))
+    padded = torch.nn.functional.pad(image[:1], (1, 1, 1, 1), mode="replicate")[0]
+    windows_at = {(dy, dx): padded[:, dy:dy + 5, dx:dx + 5] for dy in range(3) for dx in range(3)}
+    offsets = [next(o for o, window in windows_at.items() if torch.equal(window, s)) for s in shifted]
+    assert set(offsets) == set(windows_at)
+    assert torch.equal(random_shift(image, 0), image)
+
+    torch.manual_seed(0)
+    policy, config = build("act", "vision", episodes, ["random_shift=4"])
+    plain = POLICIES["act"](dataclasses.replace(config, random_shift=0), policy.stats)
+    plain.load_state_dict(policy.state_dict())
+    batch = windows(episodes, [(0, 5), (1, 9)], config)
+    policy.train()
+    assert not torch.equal(policy.image_features(batch), policy.image_features(batch))
+    policy.eval(), plain.eval()
+    assert torch.equal(policy.image_features(batch), plain.image_features(batch))
+    assert torch.equal(policy.predict_chunk(batch), plain.predict_chunk(batch))
+    with pytest.raises(ValueError, match="random_shift must be >= 0"):
+        make_config("act", "cpu", "vision", overrides=["random_shift=-1"])
+    with pytest.raises(ValueError, match="random_shift moves camera images and cache_features"):
+        make_config("act", "cpu", "vision", overrides=["random_shift=4", "cache_features=true"])
 
 
 def test_ensembling_weights_and_order_by_hand():

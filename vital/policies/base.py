@@ -21,6 +21,7 @@ from torch import nn
 
 from ..dataset import fit
 from ..features import CAMERA_NAMES
+from .augment import random_shift
 from .chunking import ChunkQueue
 
 PAPER_MODALITIES = ("vision", "visuotactile", "tactile")
@@ -53,6 +54,9 @@ class PolicyConfig:
             the raw ones (0: off).
         relative_objects: the state modality also reads each object's position relative to the
             EE (object xyz - EE xyz), beside its world pose.
+        random_shift: during training each camera image is moved by a random whole-pixel offset of
+            up to this many px each way, its border repeated (`vital.policies.augment`; 0: off).
+            Never at validation or inference; not with cache_features (no images to move).
         val_every: steps between validation passes; val_samples: validation windows.
         val_fraction, split_seed: the episode split (paper: 80/20); seed: init and sampling.
         idle_frames: leading frames kept where the operator has not started moving yet (the rest
@@ -90,6 +94,7 @@ class PolicyConfig:
     seed: int = 0
     threads: int = 0
     idle_frames: int = 2
+    random_shift: int = 0
 
     def __post_init__(self) -> None:
         if self.idle_frames < -1:
@@ -106,6 +111,11 @@ class PolicyConfig:
             raise ValueError(f"{type(self).__name__}.ema_decay must be in [0, 1), got {self.ema_decay}")
         if self.warmup_steps < 0:
             raise ValueError(f"{type(self).__name__}.warmup_steps must be >= 0, got {self.warmup_steps}")
+        if self.random_shift < 0:
+            raise ValueError(f"{type(self).__name__}.random_shift must be >= 0, got {self.random_shift}")
+        if self.random_shift and self.cache_features:
+            raise ValueError(f"{type(self).__name__}: random_shift moves camera images and cache_features trains "
+                             "on features computed once from the unshifted ones; choose one")
         for name in ("lr", "lr_backbone"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{type(self).__name__}.{name} must be positive, got {getattr(self, name)!r}")
@@ -209,11 +219,14 @@ class Policy(nn.Module):
             self.tactile_encoder.requires_grad_(False)
 
     def image_features(self, batch: dict) -> torch.Tensor:
-        """(B, cameras, 512, h, w): the vision encoders' maps of ``batch["images"]``, or the cached
-        ones the batch carries as ``image_features`` (`vital.feature_cache`)."""
+        """(B, cameras, 512, h, w): the vision encoders' maps of ``batch["images"]`` (randomly shifted in
+        training mode with ``random_shift``), or the cached ones the batch carries as ``image_features``
+        (`vital.feature_cache`)."""
         if "image_features" in batch:
             return batch["image_features"]
         images = self.norm.images(batch["images"])  # (B, C, 3, H, W)
+        if self.training and self.config.random_shift:
+            images = random_shift(images.flatten(0, 1), self.config.random_shift).unflatten(0, images.shape[:2])
         encoders = self.vision_encoders()
         if len(encoders) == 1:  # one encoder shared by the cameras: one call on every image
             return encoders[0](images.flatten(0, 1)).unflatten(0, images.shape[:2])
