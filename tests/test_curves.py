@@ -162,6 +162,13 @@ def test_a_rollout_point_is_what_vital_eval_measures(tiny_act):
     assert p.success_rate == direct["success_rate"] and [p.wilson_low, p.wilson_high] == direct["wilson_95"]
     assert p.stages == direct["milestones"] and set(p.stages) == {"lifted", "at_port", "plugged"}
     assert p.mean_length == direct["mean_episode_length"] <= 20
+    # deployment settings reach the rollouts (`vital curve --set`), and a curve's record names them
+    smooth = RolloutCheck("usb_plug", every=3, trials=1, max_steps=5, workers=1, overrides=("ensemble_k=0.01",))
+    assert rollout_point(smooth, tiny_act, step=3, val_loss=0.25).trials == 1
+    assert smooth.protocol()["overrides"] == ["ensemble_k=0.01"] and "overrides" not in check.protocol()
+    with pytest.raises(ValueError, match="hidden_dim cannot change on a trained act policy"):
+        rollout_point(RolloutCheck("usb_plug", every=3, trials=1, workers=1, overrides=("hidden_dim=8",)),
+                      tiny_act, step=3, val_loss=0.25)
 
 
 def test_tiny_curve_over_saved_checkpoints_resumes_and_keeps_the_later_tie(tiny_act, tmp_path, monkeypatch):

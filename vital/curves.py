@@ -52,6 +52,8 @@ class RolloutCheck:
         0.. and `vital eval`'s 1000.., so choosing a checkpoint never tunes on the final evaluation's seeds).
     max_steps: step limit of a trial at 10 Hz (default 300 = 30 s, the lab's).
     workers: evaluation worker processes (default 2).
+    overrides: deployment settings the rollouts run the checkpoints with (``key=value``, as
+        `vital eval --set`; default none: each checkpoint's own).
     """
 
     task: str
@@ -62,6 +64,7 @@ class RolloutCheck:
     first_seed: int = CURVE_SEED
     max_steps: int = 300
     workers: int = 2
+    overrides: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         from sim_bridge.tasks import TASKS
@@ -80,8 +83,9 @@ class RolloutCheck:
 
     def protocol(self) -> dict:
         """The fields that make two curves comparable (for records beside the curve)."""
-        return {"task": self.task, "trials": self.trials, "noise": self.noise, "pad": self.pad,
-                "first_seed": self.first_seed, "max_steps": self.max_steps}
+        protocol = {"task": self.task, "trials": self.trials, "noise": self.noise, "pad": self.pad,
+                    "first_seed": self.first_seed, "max_steps": self.max_steps}
+        return {**protocol, "overrides": list(self.overrides)} if self.overrides else protocol
 
 
 @dataclass(frozen=True)
@@ -137,6 +141,8 @@ def _evaluate_kwargs(check: RolloutCheck, device) -> dict:
 
     kwargs = dict(trials=check.trials, noise=check.noise, pad=check.pad, first_seed=check.first_seed,
                   workers=check.workers, max_steps=check.max_steps)
+    if check.overrides:
+        kwargs["overrides"] = tuple(check.overrides)
     if "device" in inspect.signature(evaluate).parameters:
         kwargs["device"] = device
     elif device not in (None, "cpu"):
@@ -370,6 +376,8 @@ def add_curve_parser(subparsers) -> argparse.ArgumentParser:
                    help=f"trial seeds start here (default {CURVE_SEED}: apart from the demos' and `vital eval`'s)")
     p.add_argument("--max-steps", type=int, default=300)
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a deployment setting the checkpoints run with (repeatable), as `vital eval --set`")
     p.add_argument("--device", default="cpu", help="where the policy runs, if evaluation takes a device (default: cpu)")
     p.set_defaults(func=_cmd_curve)
     return p
@@ -384,7 +392,8 @@ def _cmd_curve(args: argparse.Namespace) -> int:
         raise ValueError("no checkpoints: give checkpoint files or --run")
     out = Path(args.out) if args.out else curve_paths(Path(args.run or checkpoints[0]))[0]
     check = RolloutCheck(args.task, every=1, trials=args.trials, noise=args.noise, pad=args.pad,
-                         first_seed=args.first_seed, max_steps=args.max_steps, workers=args.workers)
+                         first_seed=args.first_seed, max_steps=args.max_steps, workers=args.workers,
+                         overrides=tuple(args.set))
     points = curve_from_checkpoints(check, checkpoints, out, device=args.device)
     best = best_point(points)
     print(f"curve: {out} and {out.with_suffix('.png')}, {len(points)} points; best step {best.step}: success "
