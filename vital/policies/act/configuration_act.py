@@ -20,7 +20,8 @@ class ACTConfig(PolicyConfig):
         ensembling: "newest" (authors' deployment: each new chunk enters with weight 1 and older
             ones are multiplied by exp(-ensemble_k) per step), "oldest" (the original ACT order:
             the oldest prediction weighs most) or "none" (execute each chunk in full).
-        ensemble_k: 0.25 (paper); the original ACT used 0.01.
+        ensemble_k: 0.25 (paper); the original ACT used 0.01. In this lab the stacking tasks want
+            0.01 and usb_plug 0.25 (docs/results/recipe.md, measured on the state baseline).
 
     ``ensembling`` and ``ensemble_k`` shape how a trained policy acts, not what it learnt: they may
     change on a checkpoint (`DEPLOYMENT_FIELDS`).
