@@ -104,13 +104,7 @@ class Lab:
     def reset(self, task: str, seed: int, pad: str = "train") -> dict:
         """Start an episode of ``task``: props randomised and the arm placed from ``seed``; the
         GelSight wears gel ``pad`` ("train" or "test")."""
-        gel_pad = make_pad(pad)
-        if task not in self._built:
-            self._built[task] = self._build(task)
-        bench = self._built[task]
-        self.model, self.data, self.task = bench.model, bench.data, bench.task
-        self.controller, self.cameras, self.gelsight = bench.controller, bench.cameras, bench.gelsight
-        self.task_name, self.seed, self.pad = task, int(seed), pad
+        self.select_episode(task, seed, pad)
         m, d, cfg = self.model, self.data, self.config
         rng = np.random.default_rng(self.seed)
 
@@ -126,11 +120,22 @@ class Lab:
             self._tick()
         d.time = 0.0
         mujoco.mj_forward(m, d)
-        self.gelsight.reset(gel_pad, seed=self.seed)
         self._sense()
         self.steps = 0
         self.goal = np.array([*start, GRIPPER_MAX])
         return self.observe()
+
+    def select_episode(self, task: str, seed: int, pad: str = "train") -> None:
+        """Switch to ``task``'s scene and the episode's gel pad without placing anything: what
+        ``reset`` does before settling the arm, and all a mirror needs before ``load_state`` (the
+        settling costs a mirror 0.25 s, 2-3 camera frames, at each new episode)."""
+        if task not in self._built:
+            self._built[task] = self._build(task)
+        bench = self._built[task]
+        self.model, self.data, self.task = bench.model, bench.data, bench.task
+        self.controller, self.cameras, self.gelsight = bench.controller, bench.cameras, bench.gelsight
+        self.task_name, self.seed, self.pad = task, int(seed), pad
+        self.gelsight.reset(make_pad(pad), seed=self.seed)
 
     def step(self, goal) -> tuple[dict, dict]:
         """Hold ``goal`` = (x, y, z, gripper width) for one control period; returns (obs, info)."""

@@ -19,7 +19,7 @@ class MirrorLab:
     def follow(self, episode: dict, state: np.ndarray) -> dict:
         key = (episode["task"], episode["seed"], episode["pad"])
         if key != self.episode or episode["step"] < self.step:
-            self.lab.reset(*key[:2], pad=key[2])
+            self.lab.select_episode(*key[:2], pad=key[2])
             self.episode = key
         self.step = episode["step"]
         self.lab.load_state(state)
