@@ -21,7 +21,7 @@ from vital.policies.act.modeling_act import TemporalEnsembler
 from vital.policies.augment import random_shift
 from vital.policies.base import PAPER_MODALITIES as MODALITIES
 from vital.policies.diffusion.modeling_diffusion import make_scheduler
-from vital.train import load_policy, make_config, policy_stats, save_policy, train, windows
+from vital.train import checkpoint_config, load_policy, make_config, policy_stats, save_policy, train, windows
 
 # small enough to train in seconds on a CPU
 TINY = {
@@ -85,6 +85,7 @@ def test_checkpoint_round_trip_and_modality_check(name, episodes, tmp_path):
     changed = load_policy(path, overrides=settings)
     assert [f"{k}={getattr(changed.config, k)}" for k in changed.config.DEPLOYMENT_FIELDS] == settings
     assert all(torch.equal(a, b) for a, b in zip(changed.state_dict().values(), loaded.state_dict().values()))
+    assert checkpoint_config(path, settings) == (name, changed.config)  # the same, without building the model
     if name == "act":
         assert (changed.ensembler.k, changed.ensembler.order) == (0.01, "oldest")
     else:

@@ -14,8 +14,10 @@ import typing
 from pathlib import Path
 
 
-def with_overrides(config, overrides: list[str] | None):
-    """A copy of dataclass ``config`` with ``key=value`` overrides applied."""
+def with_overrides(config, overrides: list[str] | tuple[str, ...] | None, allowed: tuple[str, ...] | None = None,
+                   refusal: str = "cannot be changed here"):
+    """A copy of dataclass ``config`` with ``key=value`` overrides applied. With ``allowed``, a key
+    outside it is refused as "<key> <refusal> (allowed: ...)"."""
     if not overrides:
         return config
     fields = {f.name: f for f in dataclasses.fields(config)}
@@ -26,6 +28,8 @@ def with_overrides(config, overrides: list[str] | None):
         key = key.strip().replace("-", "_")
         if not sep or key not in fields:
             raise ValueError(f"override {item!r}: expected key=value with key one of {', '.join(fields)}")
+        if allowed is not None and key not in allowed:
+            raise ValueError(f"{key} {refusal} (allowed: {', '.join(allowed) or 'none'})")
         changes[key] = _parse(text.strip(), hints[key], key)
     return dataclasses.replace(config, **changes)
 

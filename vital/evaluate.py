@@ -196,13 +196,14 @@ def evaluate(policy_path: Path, task: str, trials: int = 20, noise: float = 0.00
     ``plan_ahead``, ``device``, ``overrides``: see `run_trial`; the record names the overrides and
     the deployment settings they gave."""
     from .device import resolve_device
-    from .train import load_policy
+    from .train import checkpoint_config, load_policy
 
-    device = str(resolve_device(device))  # a clear error before any worker starts, as for the checkpoint
+    # clear errors before any worker starts: the device, the checkpoint and its overrides
+    device = str(resolve_device(device))
     overrides = tuple(overrides)
-    policy = load_policy(policy_path, overrides=overrides)
-    if plan_ahead:
-        policy.plan_ahead(plan_ahead, background=False)
+    kind, config = checkpoint_config(policy_path, overrides)
+    if plan_ahead:  # whether the policy can plan ahead depends on how it executes its chunks
+        load_policy(policy_path, overrides=overrides).plan_ahead(plan_ahead, background=False)
     seeds = range(first_seed, first_seed + trials)
     videos = video_paths(video_dir, video_seeds, task, seeds)
     jobs = [dict(policy_path=str(policy_path), task=task, seed=seed, noise=noise, pad=pad, max_steps=max_steps,
@@ -212,8 +213,8 @@ def evaluate(policy_path: Path, task: str, trials: int = 20, noise: float = 0.00
             results = pool.map(_trial, jobs)
     else:
         results = [_trial(job) for job in jobs]
-    return {"policy": str(policy_path), "kind": policy.name, "modality": policy.config.modality, "task": task,
+    return {"policy": str(policy_path), "kind": kind, "modality": config.modality, "task": task,
             "noise": noise, "pad": pad, "first_seed": first_seed, "plan_ahead": plan_ahead, "device": device,
             "overrides": list(overrides),
-            "deployment": {k: getattr(policy.config, k) for k in policy.config.DEPLOYMENT_FIELDS},
+            "deployment": {k: getattr(config, k) for k in config.DEPLOYMENT_FIELDS},
             **summarize(results)}

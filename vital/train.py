@@ -33,7 +33,7 @@ from .config import from_json, load_resume_state, load_saved, to_json, with_over
 from .curves import curve_paths
 from .dataset import (Episode, Preprocessing, channel_stats, load_episodes, normalisation_stats, split_episodes,
                       trim_idle_start)
-from .policies import PROFILES, Policy, policy_class
+from .policies import PROFILES, Policy, PolicyConfig, policy_class
 from .device import Distributed, autocast, cpu_state_dict, grad_scaler, resolve_device, to_device
 from .loader import step_loader
 
@@ -142,20 +142,28 @@ def load_policy(path: Path, modality: str | None = None, device: str | torch.dev
     when given, must match the checkpoint's. ``overrides`` (``key=value``) change its deployment
     settings, the config's ``DEPLOYMENT_FIELDS`` (ACT's ensembling, DP's re-planning and sampler)."""
     blob = load_saved(path, "vital_policy", "policy checkpoint", "vital train")
-    cls = policy_class(blob["policy"])
-    config = from_json(cls.config_class, blob["config"])
-    for item in overrides:
-        key = item.partition("=")[0].strip().replace("-", "_")
-        if key not in cls.config_class.DEPLOYMENT_FIELDS:
-            raise ValueError(f"{key} cannot change on a trained {cls.name} policy: it shaped what the policy learnt "
-                             f"(deployment settings: {', '.join(cls.config_class.DEPLOYMENT_FIELDS)})")
-    config = with_overrides(config, list(overrides))
+    cls, config = _deployed_config(blob, overrides)
     if modality is not None and modality != config.modality:
         raise ValueError(f"{path} is a {config.modality} {cls.name} policy; it cannot run as {modality}")
     policy = cls(config, json.loads(blob["stats"]))
     policy.load_state_dict(blob["weights"])
     policy.metrics = json.loads(blob["metrics"])
     return policy.to(resolve_device(device)).for_inference()
+
+
+def checkpoint_config(path: Path, overrides: list[str] | tuple[str, ...] = ()) -> tuple[str, PolicyConfig]:
+    """The policy kind ("act", "diffusion") and config a checkpoint would run with under
+    ``overrides``, as `load_policy` checks them, without building the model."""
+    cls, config = _deployed_config(load_saved(path, "vital_policy", "policy checkpoint", "vital train"), overrides)
+    return cls.name, config
+
+
+def _deployed_config(blob: dict, overrides) -> tuple[type[Policy], PolicyConfig]:
+    cls = policy_class(blob["policy"])
+    config = with_overrides(from_json(cls.config_class, blob["config"]), overrides,
+                            allowed=cls.config_class.DEPLOYMENT_FIELDS,
+                            refusal=f"cannot change on a trained {cls.name} policy: it shaped what the policy learnt")
+    return cls, config
 
 
 def recorded_task(bags: Path) -> str:

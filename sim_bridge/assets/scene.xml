@@ -36,13 +36,16 @@
     <geom name="floor" type="plane" pos="0 0 -0.75" size="3 3 0.1" material="floor" contype="0" conaffinity="0"/>
     <geom name="table" class="prop" type="box" pos="0.4 0 -0.025" size="0.6 0.6 0.025" material="table"/>
 
-    <!-- Cameras aim at a point in the workspace; realsense-like 4:3 crops with 45 deg vertical field. -->
-    <body name="workspace_center" pos="0.5 0 0.03"/>
-    <camera name="front" pos="0.95 0 0.3" mode="targetbody" target="workspace_center" fovy="45"/>
-    <camera name="left" pos="0.5 0.45 0.25" mode="targetbody" target="workspace_center" fovy="45"/>
-    <camera name="right" pos="0.5 -0.45 0.25" mode="targetbody" target="workspace_center" fovy="45"/>
-    <camera name="back" pos="0.18 -0.32 0.32" mode="targetbody" target="workspace_center" fovy="45"/>
-    <camera name="top" pos="0.88 0 0.75" mode="targetbody" target="workspace_center" fovy="55"/>
+    <!-- Cameras aim at the work volume (objects at x 0.40-0.60, y -0.16-0.16, the arm up to 0.25 m
+         above them) and frame it, as the paper's RealSense views do: 4:3 images, fields of view
+         narrowed until that volume fills the frame (at 45 deg it filled a third of it, and a 13 mm
+         USB plug was one pixel wide at 48 x 64). -->
+    <body name="workspace_center" pos="0.5 0 0.06"/>
+    <camera name="front" pos="0.96 0 0.36" mode="targetbody" target="workspace_center" fovy="30"/>
+    <camera name="left" pos="0.50 0.50 0.40" mode="targetbody" target="workspace_center" fovy="30"/>
+    <camera name="right" pos="0.50 -0.50 0.40" mode="targetbody" target="workspace_center" fovy="30"/>
+    <camera name="back" pos="0.16 -0.36 0.40" mode="targetbody" target="workspace_center" fovy="36"/>
+    <camera name="top" pos="0.72 0 0.64" mode="targetbody" target="workspace_center" fovy="36"/>
   </worldbody>
 
   <keyframe>
