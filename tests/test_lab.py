@@ -1,5 +1,7 @@
 """The Lab environment: observations, determinism, bad input, scene sanity, cameras."""
 
+import itertools
+
 import mujoco
 import numpy as np
 import pytest
@@ -111,6 +113,22 @@ def test_scene_steps_a_second_under_noise_without_warnings(lab, task):
     data.qfrc_applied[:] = 0
     assert all(w.number == 0 for w in data.warning), [(i, w.number) for i, w in enumerate(data.warning) if w.number]
     assert np.all(np.isfinite(data.qpos))
+
+
+def test_fixed_cameras_frame_the_work_volume(lab):
+    """Where the objects stand (x 0.40-0.60, y -0.16-0.16, the lowest 5 cm) fills a good part of
+    each fixed camera's frame, near its middle: at the old 45 deg fields it was 7-25% of four views."""
+    lab.reset("cube_stack", seed=0)
+    corners = np.array(list(itertools.product((0.40, 0.60), (-0.16, 0.16), (0.0, 0.05))))
+    for camera in set(CAMERA_NAMES) - {"wrist"}:
+        k = intrinsics(lab.model, camera, 240, 320)
+        position, rotation = optical_pose(lab.data, camera)
+        p = (corners - position) @ rotation
+        assert np.all(p[:, 2] > 0), camera  # in front of the camera
+        uv = p[:, :2] / p[:, 2:] * k[[0, 1], [0, 1]] + k[:2, 2]
+        low, high = uv.min(0), uv.max(0)
+        assert np.prod(high - low) / (240 * 320) > 0.28, (camera, low, high)
+        assert np.all(np.abs((low + high) / 2 - [160, 120]) < [80, 60]), (camera, low, high)
 
 
 def test_camera_intrinsics_match_the_renderer(lab):
