@@ -27,6 +27,10 @@ SENSOR_QOS = Qos(reliability="reliable", depth=5)  # reliable: the recorder must
 COMMAND_QOS = Qos(depth=10)
 LATCHED_QOS = Qos(durability="transient_local", depth=1)  # late joiners get the last value
 CLOCK_QOS = Qos(reliability="best_effort", depth=1)
+# Mirror labs (camera and GelSight nodes) must see every physics state, and fall a few behind while
+# they build a task's scene at their first state (0.25 s, more under load): 5 s of states in hand
+# let them catch up instead of losing the frames that depth 5 overwrote.
+MIRROR_QOS = Qos(reliability="reliable", depth=50)
 
 # frame ids
 WORLD_FRAME = "world"
@@ -125,6 +129,7 @@ QOS: dict[str, Qos] = {
     GROUND_TRUTH: SENSOR_QOS,
     RECORDER_STATUS: LATCHED_QOS,
     CLOCK: CLOCK_QOS,
+    PHYSICS_STATE: MIRROR_QOS,
 }
 
 # What an episode bag holds: state, goal, JPEG cameras + camera_info, the lossless tactile map.

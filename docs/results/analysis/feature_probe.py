@@ -1,0 +1,96 @@
+"""How well frozen encoder features locate the objects: a linear probe.
+
+    python docs/results/analysis/feature_probe.py BAGS --encoders runs/pre/encoders.pt [--encoders none] [--json OUT]
+
+For each encoder set (a `vital pretrain` file, or ``none`` for the seeded random initialisation a
+policy would get), the cpu profile's ACT visuo-tactile policy computes its frozen features of every
+frame (`vital.feature_cache`, shared with training runs on cached features). A ridge regression
+(scikit-learn, alpha chosen by cross-validation on the training episodes) then reads each object's
+position relative to the EE from one frame's features; reported on the validation episodes (the
+training run's own 80/20 split) as RMSE in mm per object and R^2. The features a cached-feature
+policy sees are these maps, so an object the probe cannot place is one the policy cannot either
+(up to the probe being linear). The bags must record the sim-only object poses.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+from sklearn.linear_model import RidgeCV
+
+from vital.dataset import Preprocessing, load_episodes, split_episodes, trim_idle_start
+from vital.train import make_config, setup
+
+
+def relative_positions(bags: Path, config, names: list[str]) -> tuple[dict[str, np.ndarray], tuple[str, ...]]:
+    """Each episode's (T, objects * 3) object positions minus the EE's, trimmed as training trims,
+    and the objects' names."""
+    prep = Preprocessing(cameras=(), image_size=config.image_size, tactile_size=config.tactile_size, objects=True,
+                         tactile=False)
+    out, objects = {}, ()
+    for episode in load_episodes(bags, prep):
+        objects = episode.object_names
+        if config.idle_frames >= 0:
+            episode = trim_idle_start(episode, config.idle_frames)
+        out[episode.name] = (episode.objects[:, :, :3] - episode.state[:, None, :3]).reshape(len(episode), -1)
+    missing = set(names) - set(out)
+    if missing:
+        raise SystemExit(f"feature_probe: no object poses for {len(missing)} episodes (e.g. {sorted(missing)[0]})")
+    return out, objects
+
+
+def probe(bags: Path, encoders: str | None, image_size=(48, 64)) -> dict:
+    overrides = ["cache_features=true", f"image_size={image_size[0]}x{image_size[1]}"]
+    config = make_config("act", "cpu", "visuotactile", encoders, overrides)
+    policy, _, train_eps, val_eps = setup("act", bags, config, progress=True)
+    targets, names = relative_positions(bags, config, [e.name for e in train_eps + val_eps])
+
+    def arrays(episodes):
+        x = np.concatenate([np.asarray(e.features["image_features"]).reshape(len(e), -1) for e in episodes])
+        y = np.concatenate([targets[e.name] for e in episodes])
+        return x, y
+
+    (x_train, y_train), (x_val, y_val) = arrays(train_eps), arrays(val_eps)
+    x_train, y_train = x_train[::2], y_train[::2]  # every other frame: neighbours add little, the fit is O(n^3)
+    mean, std = x_train.mean(0), x_train.std(0) + 1e-6
+    ridge = RidgeCV(alphas=np.logspace(-1, 4, 11)).fit((x_train - mean) / std, y_train)
+    predicted = ridge.predict((x_val - mean) / std)
+    n_objects = y_val.shape[1] // 3
+    errors = np.linalg.norm((predicted - y_val).reshape(-1, n_objects, 3), axis=-1)  # (frames, objects), m
+    spread = np.linalg.norm((y_val - y_val.mean(0)).reshape(-1, n_objects, 3), axis=-1)
+    r2 = 1 - ((predicted - y_val) ** 2).sum(0) / ((y_val - y_val.mean(0)) ** 2).sum(0)
+    return {"encoders": encoders or "none (random, seed 0)", "image_size": list(image_size),
+            "feature_dim": int(x_train.shape[1]), "train_frames": len(x_train), "val_frames": len(x_val),
+            "alpha": float(ridge.alpha_),
+            "objects": {name: {"rmse_mm": float(1000 * np.sqrt((errors[:, i] ** 2).mean())),
+                               "median_mm": float(1000 * np.median(errors[:, i])),
+                               "spread_rms_mm": float(1000 * np.sqrt((spread[:, i] ** 2).mean())),
+                               "r2_xyz": [float(v) for v in r2[3 * i:3 * i + 3]]}
+                        for i, name in enumerate(names)}}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("bags", type=Path)
+    p.add_argument("--encoders", action="append", required=True, help="a `vital pretrain` file, or none (repeatable)")
+    p.add_argument("--image-size", default="48x64")
+    p.add_argument("--json", type=Path, help="write the results here too")
+    args = p.parse_args(argv)
+    size = tuple(int(v) for v in args.image_size.split("x"))
+    results = [probe(args.bags, None if e == "none" else e, size) for e in args.encoders]
+    for r in results:
+        print(f"{r['encoders']} ({r['feature_dim']} features, {r['val_frames']} validation frames, alpha {r['alpha']:g}):")
+        for name, o in r["objects"].items():
+            print(f"  {name}: RMSE {o['rmse_mm']:.1f} mm (median {o['median_mm']:.1f}; the positions' own spread "
+                  f"{o['spread_rms_mm']:.1f}), R^2 x/y/z {', '.join(f'{v:.2f}' for v in o['r2_xyz'])}")
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
