@@ -9,6 +9,7 @@ import pytest
 from sim_bridge import TASKS, Lab, LabConfig
 from sim_bridge.cameras import CAMERA_NAMES, intrinsics, optical_pose
 from sim_bridge.operators import make_operator
+from sim_bridge.tasks.stacking import CubeStack
 
 
 @pytest.fixture(scope="module")
@@ -119,7 +120,9 @@ def test_fixed_cameras_frame_the_work_volume(lab):
     """Where the objects stand (x 0.40-0.60, y -0.16-0.16, the lowest 5 cm) fills a good part of
     each fixed camera's frame, near its middle: at the old 45 deg fields it was 7-25% of four views."""
     lab.reset("cube_stack", seed=0)
-    corners = np.array(list(itertools.product((0.40, 0.60), (-0.16, 0.16), (0.0, 0.05))))
+    regions = (CubeStack.top_region, CubeStack.bottom_region)  # where the stacking tasks draw their blocks
+    low_xy, high_xy = np.min([r[0] for r in regions], axis=0), np.max([r[1] for r in regions], axis=0)
+    corners = np.array(list(itertools.product(*zip(low_xy, high_xy), (0.0, 0.05))))
     for camera in set(CAMERA_NAMES) - {"wrist"}:
         k = intrinsics(lab.model, camera, 240, 320)
         position, rotation = optical_pose(lab.data, camera)

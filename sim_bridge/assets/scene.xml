@@ -38,8 +38,8 @@
 
     <!-- Cameras aim at the work volume (objects at x 0.40-0.60, y -0.16-0.16, the arm up to 0.25 m
          above them) and frame it, as the paper's RealSense views do: 4:3 images, fields of view
-         narrowed until that volume fills the frame (at 45 deg it filled a third of it, and a 13 mm
-         USB plug was one pixel wide at 48 x 64). -->
+         narrowed until that volume fills 30-50% of the frame (at 45-55 deg: 7-37%, and a 13 mm USB
+         plug was one or two pixels wide at 48 x 64). -->
     <body name="workspace_center" pos="0.5 0 0.06"/>
     <camera name="front" pos="0.96 0 0.36" mode="targetbody" target="workspace_center" fovy="30"/>
     <camera name="left" pos="0.50 0.50 0.40" mode="targetbody" target="workspace_center" fovy="30"/>

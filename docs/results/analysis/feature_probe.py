@@ -7,9 +7,10 @@ policy would get), the cpu profile's ACT visuo-tactile policy computes its froze
 frame (`vital.feature_cache`, shared with training runs on cached features). A ridge regression
 (scikit-learn, alpha chosen by cross-validation on the training episodes) then reads each object's
 position relative to the EE from one frame's features; reported on the validation episodes (the
-training run's own 80/20 split) as RMSE in mm per object and R^2. The features a cached-feature
-policy sees are these maps, so an object the probe cannot place is one the policy cannot either
-(up to the probe being linear). The bags must record the sim-only object poses.
+training run's own 80/20 split) as RMSE in mm per object and R^2. A cached-feature policy sees
+these same maps, so what a linear read-out places is there for the policy to use. The bags must
+record the sim-only object poses; they are decoded a second time for them (physics topics only),
+so that the features' cache keys stay those of the training runs.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from sklearn.linear_model import RidgeCV
 
-from vital.dataset import Preprocessing, load_episodes, split_episodes, trim_idle_start
+from vital.dataset import Preprocessing, load_episodes, trim_idle_start
 from vital.train import make_config, setup
 
 
