@@ -129,6 +129,26 @@ def test_random_shift_moves_each_image_in_training_and_none_at_evaluation(episod
         make_config("act", "cpu", "vision", overrides=["random_shift=4", "cache_features=true"])
 
 
+@pytest.mark.parametrize("name", list(POLICIES))
+def test_state_dropout_hides_the_ee_position_in_training_only(name, episodes):
+    """With state_dropout=1 a training-mode policy reads every sample's EE position as its mean and
+    keeps the gripper width; in eval mode it reads the true state, as a policy without dropout does."""
+    torch.manual_seed(0)
+    policy, config = build(name, "vision", episodes, ["state_dropout=1.0"])
+    plain = POLICIES[name](dataclasses.replace(config, state_dropout=0.0), policy.stats)
+    plain.load_state_dict(policy.state_dict())
+    batch = windows(episodes, [(0, 5), (1, 9), (2, 20)], config)
+    policy.train()
+    dropped = policy.state_inputs(batch)
+    assert torch.equal(dropped[:, :3], torch.zeros(3, 3))
+    assert torch.equal(dropped[:, 3], policy.norm.state(batch["state"])[:, 3])
+    policy.eval(), plain.eval()
+    assert torch.equal(policy.state_inputs(batch), plain.norm.state(batch["state"]))
+    assert torch.equal(policy.state_inputs(batch), plain.state_inputs(batch))
+    with pytest.raises(ValueError, match="state_dropout must be in"):
+        make_config(name, "cpu", "vision", overrides=["state_dropout=1.5"])
+
+
 def test_ensembling_weights_and_order_by_hand():
     horizon, k = 3, 0.25
     chunks = [np.full((horizon, 1), float(v)) for v in (1.0, 2.0, 4.0)]

@@ -57,6 +57,10 @@ class PolicyConfig:
         random_shift: during training each camera image is moved by a random whole-pixel offset of
             up to this many px each way, its border repeated (`vital.policies.augment`; 0: off).
             Never at validation or inference; not with cache_features (no images to move).
+        state_dropout: during training each sample's EE position input is replaced by its training
+            mean (0 once normalised) with this probability, the gripper width kept: against the
+            shortcut of reading the target off the arm's own path instead of the images (0: off).
+            Actions stay relative to the true EE; never at validation or inference.
         val_every: steps between validation passes; val_samples: validation windows.
         val_fraction, split_seed: the episode split (paper: 80/20); seed: init and sampling.
         idle_frames: leading frames kept where the operator has not started moving yet (the rest
@@ -95,6 +99,7 @@ class PolicyConfig:
     threads: int = 0
     idle_frames: int = 2
     random_shift: int = 0
+    state_dropout: float = 0.0
 
     def __post_init__(self) -> None:
         if self.idle_frames < -1:
@@ -113,6 +118,8 @@ class PolicyConfig:
             raise ValueError(f"{type(self).__name__}.warmup_steps must be >= 0, got {self.warmup_steps}")
         if self.random_shift < 0:
             raise ValueError(f"{type(self).__name__}.random_shift must be >= 0, got {self.random_shift}")
+        if not 0 <= self.state_dropout <= 1:
+            raise ValueError(f"{type(self).__name__}.state_dropout must be in [0, 1], got {self.state_dropout}")
         if self.random_shift and self.cache_features:
             raise ValueError(f"{type(self).__name__}: random_shift moves camera images and cache_features trains "
                              "on features computed once from the unshifted ones; choose one")
@@ -231,6 +238,15 @@ class Policy(nn.Module):
         if len(encoders) == 1:  # one encoder shared by the cameras: one call on every image
             return encoders[0](images.flatten(0, 1)).unflatten(0, images.shape[:2])
         return torch.stack([encoder(images[:, c]) for c, encoder in enumerate(encoders)], dim=1)
+
+    def state_inputs(self, batch: dict) -> torch.Tensor:
+        """(B, 4): the normalised state the policy reads; in training mode with ``state_dropout`` each
+        sample's EE position is set to its mean (0) with that probability."""
+        state = self.norm.state(batch["state"])
+        if self.training and self.config.state_dropout:
+            drop = torch.rand(len(state), 1, device=state.device) < self.config.state_dropout
+            state = torch.cat([state[:, :3].masked_fill(drop, 0.0), state[:, 3:]], dim=1)
+        return state
 
     def object_inputs(self, batch: dict) -> torch.Tensor:
         """(B, n_objects, 7 or 10): each object's normalised world pose and, with relative_objects,

@@ -267,7 +267,7 @@ class ACTPolicy(Policy):
         return (action - self.norm.relative_mean) / self.norm.relative_std
 
     def _decode(self, batch: dict, latent: torch.Tensor) -> torch.Tensor:
-        state = self.norm.state(batch["state"])
+        state = self.state_inputs(batch)
         first = torch.stack([self.latent_proj(latent), self.state_proj(state)], dim=1) + self.token_embed.weight
         memory = torch.cat([first, *self._observation_tokens(batch)], dim=1)
         for layer in self.encoder.layers:

@@ -149,7 +149,7 @@ class DiffusionPolicy(Policy):
         self.chunks = ChunkQueue(self, config.n_action_steps)
 
     def _condition(self, batch: dict) -> torch.Tensor:
-        parts = [self.norm.state(batch["state"])]
+        parts = [self.state_inputs(batch)]
         if self.config.uses_vision:  # each camera's map, average-pooled
             parts += list(self.image_features(batch).mean(dim=(-2, -1)).unbind(1))
         if self.config.uses_tactile:
