@@ -60,7 +60,8 @@ class PolicyConfig:
         state_dropout: during training each sample's EE position input is replaced by its training
             mean (0 once normalised) with this probability, the gripper width kept: against the
             shortcut of reading the target off the arm's own path instead of the images (0: off).
-            Actions stay relative to the true EE; never at validation or inference.
+            ACT's actions stay relative to the true EE, and the state modality's object positions
+            relative to the EE still carry it; never at validation or inference.
         val_every: steps between validation passes; val_samples: validation windows.
         val_fraction, split_seed: the episode split (paper: 80/20); seed: init and sampling.
         idle_frames: leading frames kept where the operator has not started moving yet (the rest
