@@ -72,7 +72,7 @@ def ref_decode(policy, batch, latent):
 
 
 def ref_loss(policy, batch):
-    target = policy._relative_actions(batch)
+    target = policy._target_actions(batch)
     state = policy.norm.state(batch["state"])
     b = len(state)
     vae_in = torch.cat([policy.cls.weight[None].expand(b, -1, -1), policy.vae_state_proj(state)[:, None],

@@ -26,10 +26,11 @@ def _chunk(policy, batch, seed=0):
     return policy.predict_chunk(batch)
 
 
-@pytest.mark.parametrize("name", ["act", "diffusion"])
+@pytest.mark.parametrize("name,extra", [("act", ()), ("diffusion", ()), ("act", ("token_projection=per_position",))],
+                         ids=["act", "diffusion", "act-per_position"])
 @pytest.mark.parametrize("modality", ["visuotactile", "vision", "tactile"])
-def test_cached_features_give_the_full_models_outputs(name, modality, small_bags, episode_cache):
-    config = make_config(name, "cpu", modality, overrides=TINY[name] + ["cache_features=true"])
+def test_cached_features_give_the_full_models_outputs(name, extra, modality, small_bags, episode_cache):
+    config = make_config(name, "cpu", modality, overrides=TINY[name] + ["cache_features=true", *extra])
     policy, _, train_eps, _ = setup(name, small_bags, config, episode_cache)
     encoders = [*policy.vision_encoders(), getattr(policy, "tactile_encoder", None)]
     assert all(not p.requires_grad for e in encoders if e is not None for p in e.parameters())

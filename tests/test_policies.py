@@ -64,6 +64,55 @@ def test_shapes_and_one_training_step(name, modality, episodes):
     assert chunk.shape == (3, config.horizon, 4) and torch.isfinite(chunk).all()
 
 
+@pytest.mark.parametrize("relative", [True, False])
+def test_act_predicts_goals_relative_to_the_ee_or_in_the_world_frame(relative, episodes):
+    torch.manual_seed(0)
+    policy, config = build("act", "visuotactile", episodes, [f"relative_actions={relative}"])
+    batch = windows(episodes, [(0, 0), (1, 30)], config)
+    stats = policy.stats["relative" if relative else "goal"]
+    mean, std = torch.tensor(stats["mean"]), torch.tensor(stats["std"])
+    expected = batch["action"].clone()
+    if relative:
+        expected[..., :3] -= batch["state"][:, None, :3]
+    torch.testing.assert_close(policy._target_actions(batch), (expected - mean) / std)
+    with torch.no_grad():  # a head that predicts 0.5 (normalised) whatever it reads
+        policy.action_head.weight.zero_()
+        policy.action_head.bias.fill_(0.5)
+    policy.eval()
+    goal = (0.5 * std + mean).expand(2, config.horizon, 4).clone()
+    if relative:
+        goal[..., :3] += batch["state"][:, None, :3]
+    torch.testing.assert_close(policy.predict_chunk(batch), goal)
+
+
+@pytest.mark.parametrize("modality", ["visuotactile", "vision"])
+def test_per_position_token_projection_reads_each_cell_with_its_own_map(modality, episodes):
+    torch.manual_seed(0)
+    shared, config = build("act", modality, episodes)
+    torch.manual_seed(0)
+    per_cell, _ = build("act", modality, episodes, ["token_projection=per_position"])
+    cells = len(config.cameras) * len(per_cell.image_positions)  # 2 cameras x (1 x 2) cells at 32 x 48
+    assert per_cell.image_proj.weight.shape == (cells, 512, config.hidden_dim)
+    batch = windows(episodes, [(0, 0), (1, 30)], config)
+    h, w = 1, len(per_cell.image_positions)
+    maps = torch.rand(2, 1, 512, 1, 1).expand(2, len(config.cameras), 512, h, w)  # the same in every cell
+    for policy, same in ((shared, True), (per_cell, False)):  # shared: tokens differ only by their positions
+        tokens = (policy._feature_tokens(maps, policy.image_proj, policy.image_positions)
+                  - policy.image_positions).flatten(1, 2)
+        assert torch.allclose(tokens, tokens[:, :1].expand_as(tokens), atol=1e-5) == same
+    # cell i's token is cell i's own linear map of its features
+    with torch.no_grad():
+        per_cell.image_proj.weight[1].zero_()
+        per_cell.image_proj.bias[1].fill_(3.0)
+    tokens = per_cell._feature_tokens(maps, per_cell.image_proj, per_cell.image_positions).flatten(1, 2)
+    torch.testing.assert_close(tokens[:, 1], 3.0 + per_cell.image_positions[1].expand(2, -1))  # camera 0, cell 1
+    loss, _ = per_cell(batch)
+    loss.backward()
+    assert per_cell.image_proj.weight.grad.abs().sum(dim=(1, 2)).gt(0).all()  # every cell's map learns
+    with pytest.raises(ValueError, match="built for 4 map cells, given 6"):
+        per_cell._feature_tokens(torch.rand(1, 2, 512, 1, 3), per_cell.image_proj, per_cell.image_positions)
+
+
 @pytest.mark.parametrize("name", list(POLICIES))
 def test_checkpoint_round_trip_and_modality_check(name, episodes, tmp_path):
     policy, config = build(name, "visuotactile", episodes)

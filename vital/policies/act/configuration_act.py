@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from ..base import PolicyConfig
 
 ENSEMBLING = ("newest", "oldest", "none")
+TOKEN_PROJECTIONS = ("shared", "per_position")
 
 
 @dataclass(frozen=True)
@@ -22,6 +23,14 @@ class ACTConfig(PolicyConfig):
             the oldest prediction weighs most) or "none" (execute each chunk in full).
         ensemble_k: 0.25 (paper); the original ACT used 0.01. In this lab the stacking tasks want
             0.01 and usb_plug 0.25 (docs/results/recipe.md, measured on the state baseline).
+        relative_actions: predict goals relative to the current EE position (goal xyz - EE xyz, the
+            paper's ACT) or, False, in the world frame (the original ACT's absolute targets; what the
+            fixed cameras show directly). The gripper width is absolute either way.
+        token_projection: how a ResNet map cell becomes a token. "shared" (ACT, DETR): one 1x1
+            convolution for every cell of every camera, the cell told by its sine position and
+            camera embedding. "per_position": each (camera, cell) its own linear map, as a linear
+            probe reads a flattened map; for small maps (2 x 2 at 48 x 64), where which cell an
+            object lies in says little and its place must be read from the cell's channels.
 
     ``ensembling`` and ``ensemble_k`` shape how a trained policy acts, not what it learnt: they may
     change on a checkpoint (`DEPLOYMENT_FIELDS`).
@@ -40,6 +49,8 @@ class ACTConfig(PolicyConfig):
     kl_weight: float = 10.0
     ensembling: str = "newest"
     ensemble_k: float = 0.25
+    relative_actions: bool = True
+    token_projection: str = "shared"
     batch_size: int = 4
     lr: float = 1e-5
     lr_backbone: float = 1e-5
@@ -48,6 +59,9 @@ class ACTConfig(PolicyConfig):
         super().__post_init__()
         if self.ensembling not in ENSEMBLING:
             raise ValueError(f"ACTConfig.ensembling must be one of {', '.join(ENSEMBLING)}, got {self.ensembling!r}")
+        if self.token_projection not in TOKEN_PROJECTIONS:
+            raise ValueError(f"ACTConfig.token_projection must be one of {', '.join(TOKEN_PROJECTIONS)}, "
+                             f"got {self.token_projection!r}")
         if self.hidden_dim % self.heads:
             raise ValueError(f"ACTConfig.hidden_dim ({self.hidden_dim}) must divide by heads ({self.heads})")
 

@@ -3,7 +3,8 @@
 Tokens: [latent z, state, image tokens of every camera (shared ResNet-18, layer4 + 1x1 conv, 2-D
 sine positions), tactile tokens (the tactile ResNet-18, likewise); the state modality has one token
 per object pose instead]. The encoder mixes them, the decoder's ``horizon`` learned queries attend
-to them and the last decoder layer's output gives the chunk. Actions are relative: goal_xyz[t + i] - ee_xyz[t], with the absolute gripper width.
+to them and the last decoder layer's output gives the chunk. Actions are relative: goal_xyz[t + i] - ee_xyz[t],
+with the absolute gripper width (or world-frame goals, ``relative_actions=False``).
 Training: L1 on the unpadded steps + kl_weight * KL of the CVAE posterior (encoder over [CLS,
 state, action chunk]); inference: z = 0, then temporal ensembling (``TemporalEnsembler``).
 """
@@ -193,6 +194,23 @@ def memory_keys_values(layers: nn.ModuleList, memory: torch.Tensor) -> list[tupl
     return [(kv[2 * i], kv[2 * i + 1]) for i in range(len(layers))]
 
 
+class PositionwiseLinear(nn.Module):
+    """``n`` independent linear maps, the i-th applied to the i-th of ``n`` inputs: (B, n, in) -> (B, n, out).
+    Initialised as nn.Linear (and a 1x1 nn.Conv2d) would be."""
+
+    def __init__(self, n: int, in_features: int, out_features: int) -> None:
+        super().__init__()
+        bound = 1.0 / math.sqrt(in_features)
+        self.weight = nn.Parameter(torch.empty(n, in_features, out_features).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.empty(n, out_features).uniform_(-bound, bound))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.shape[1] != len(self.weight):
+            raise ValueError(f"per-position token projection: built for {len(self.weight)} map cells, given "
+                             f"{x.shape[1]} (another image size or camera count than the policy was trained with)")
+        return torch.baddbmm(self.bias[:, None], x.transpose(0, 1), self.weight).transpose(0, 1)
+
+
 class ACTPolicy(Policy):
     name = "act"
     config_class = ACTConfig
@@ -202,15 +220,19 @@ class ACTPolicy(Policy):
         d = config.hidden_dim
         layer = lambda: nn.TransformerEncoderLayer(d, config.heads, config.feedforward_dim, config.dropout,  # noqa: E731
                                                    batch_first=True, norm_first=False)
+        per_position = config.token_projection == "per_position"
         if config.uses_vision:
+            cells = math.prod(feature_map_size(*config.image_size))
             self.vision_encoder = ResNet18()
-            self.image_proj = nn.Conv2d(FEATURE_DIM, d, 1)
+            self.image_proj = PositionwiseLinear(len(config.cameras) * cells, FEATURE_DIM, d) if per_position \
+                else nn.Conv2d(FEATURE_DIM, d, 1)
             self.camera_embed = nn.Embedding(len(config.cameras), d)
             self.register_buffer("image_positions", sine_positions_2d(*feature_map_size(*config.image_size), d),
                                  persistent=False)
         if config.uses_tactile:
             self.tactile_encoder = ResNet18()
-            self.tactile_proj = nn.Conv2d(FEATURE_DIM, d, 1)
+            self.tactile_proj = PositionwiseLinear(math.prod(feature_map_size(*config.tactile_size)), FEATURE_DIM, d) \
+                if per_position else nn.Conv2d(FEATURE_DIM, d, 1)
             self.register_buffer("tactile_positions", sine_positions_2d(*feature_map_size(*config.tactile_size), d),
                                  persistent=False)
         if config.objects:  # the state modality: one token per object: pose (x, y, z, qw, qx, qy, qz)
@@ -238,30 +260,36 @@ class ACTPolicy(Policy):
     # --- tokens ------------------------------------------------------------------------------
 
     @staticmethod
-    def _feature_tokens(features: torch.Tensor, proj: nn.Conv2d, positions: torch.Tensor) -> torch.Tensor:
-        """(N, 512, h, w) -> (N, h*w, d): the 1x1 convolution as a matrix product, plus the sine positions."""
-        n, c, h, w = features.shape
+    def _feature_tokens(maps: torch.Tensor, proj: nn.Module, positions: torch.Tensor) -> torch.Tensor:
+        """(B, C, 512, h, w) maps of C cameras -> (B, C, h*w, d): the 1x1 convolution as a matrix product (or
+        each cell's own, `PositionwiseLinear`), plus the sine positions."""
+        b, c, _, h, w = maps.shape
+        cells = maps.flatten(3).transpose(2, 3)  # (B, C, h*w, 512)
+        if isinstance(proj, PositionwiseLinear):
+            tokens = proj(cells.flatten(1, 2)).unflatten(1, (c, h * w))
+        else:
+            tokens = _linear(cells, proj.weight.flatten(1), proj.bias)
         if positions.shape[0] != h * w:  # an input of another size than configured
-            positions = sine_positions_2d(h, w, proj.out_channels).to(features)
-        tokens = _linear(features.flatten(2).transpose(1, 2), proj.weight.flatten(1), proj.bias)
+            positions = sine_positions_2d(h, w, tokens.shape[-1]).to(tokens)
         return tokens + positions
 
     def _observation_tokens(self, batch: dict) -> list[torch.Tensor]:
         tokens = []
         if self.config.uses_vision:
-            maps = self.image_features(batch)                 # (B, C, 512, h, w)
-            b, c = maps.shape[:2]
-            feats = self._feature_tokens(maps.flatten(0, 1), self.image_proj, self.image_positions)
-            feats = feats.view(b, c, -1, feats.shape[-1]) + self.camera_embed.weight[None, :, None, :]
-            tokens.append(feats.flatten(1, 2))
+            feats = self._feature_tokens(self.image_features(batch), self.image_proj, self.image_positions)
+            tokens.append((feats + self.camera_embed.weight[None, :, None, :]).flatten(1, 2))
         if self.config.uses_tactile:
-            tokens.append(self._feature_tokens(self.tactile_features(batch), self.tactile_proj, self.tactile_positions))
+            maps = self.tactile_features(batch)[:, None]  # one "camera"
+            tokens.append(self._feature_tokens(maps, self.tactile_proj, self.tactile_positions)[:, 0])
         if self.config.objects:
             tokens.append(self.objects_proj(self.object_inputs(batch)) + self.object_embed.weight)
         return tokens
 
-    def _relative_actions(self, batch: dict) -> torch.Tensor:
-        """Goal chunk -> (goal xyz - current EE xyz, width), normalised."""
+    def _target_actions(self, batch: dict) -> torch.Tensor:
+        """Goal chunk -> what the policy predicts, normalised: (goal xyz - current EE xyz, width), or the
+        goals themselves without relative_actions."""
+        if not self.config.relative_actions:
+            return (batch["action"] - self.norm.goal_mean) / self.norm.goal_std
         action = batch["action"].clone()
         action[..., :3] -= batch["state"][:, None, :3]
         return (action - self.norm.relative_mean) / self.norm.relative_std
@@ -293,7 +321,7 @@ class ACTPolicy(Policy):
 
     def forward(self, batch: dict):
         cfg = self.config
-        target = self._relative_actions(batch)
+        target = self._target_actions(batch)
         state = self.norm.state(batch["state"])
         mu, logvar = self._posterior(state, target, batch["action_is_pad"])
         latent = mu + torch.randn_like(mu) * torch.exp(0.5 * logvar)
@@ -308,8 +336,10 @@ class ACTPolicy(Policy):
     def predict_chunk(self, batch: dict) -> torch.Tensor:
         state = batch["state"]
         latent = torch.zeros(len(state), self.config.latent_dim, device=state.device, dtype=state.dtype)
-        relative = self._decode(batch, latent) * self.norm.relative_std + self.norm.relative_mean
-        goal = relative.clone()
+        predicted = self._decode(batch, latent)
+        if not self.config.relative_actions:
+            return predicted * self.norm.goal_std + self.norm.goal_mean
+        goal = predicted * self.norm.relative_std + self.norm.relative_mean
         goal[..., :3] += state[:, None, :3]
         return goal
 
