@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from vital.feature_cache import attach_features, encoder_digest
+from vital.feature_cache import attach_features, encoder_digest, feature_stats
 from test_policies import TINY  # the same tiny models
 from vital.train import load_policy, make_config, setup, train, windows
 
@@ -26,20 +26,28 @@ def _chunk(policy, batch, seed=0):
     return policy.predict_chunk(batch)
 
 
-@pytest.mark.parametrize("name,extra", [("act", ()), ("diffusion", ()), ("act", ("token_projection=per_position",))],
-                         ids=["act", "diffusion", "act-per_position"])
+@pytest.mark.parametrize("name,extra", [("act", ()), ("diffusion", ()), ("act", ("token_projection=per_position",)),
+                                        ("act", ("standardize_features=true",)),
+                                        ("diffusion", ("standardize_features=true",)),
+                                        ("act", ("finetune_layer4=true",)), ("diffusion", ("finetune_layer4=true",))],
+                         ids=["act", "diffusion", "act-per_position", "act-standardized", "diffusion-standardized",
+                              "act-layer4", "diffusion-layer4"])
 @pytest.mark.parametrize("modality", ["visuotactile", "vision", "tactile"])
 def test_cached_features_give_the_full_models_outputs(name, extra, modality, small_bags, episode_cache):
     config = make_config(name, "cpu", modality, overrides=TINY[name] + ["cache_features=true", *extra])
     policy, _, train_eps, _ = setup(name, small_bags, config, episode_cache)
     encoders = [*policy.vision_encoders(), getattr(policy, "tactile_encoder", None)]
-    assert all(not p.requires_grad for e in encoders if e is not None for p in e.parameters())
+    tuned = {id(p) for e in policy.vision_encoders() for p in e.layer4.parameters()} if config.finetune_layer4 else set()
+    assert all(p.requires_grad == (id(p) in tuned) for e in encoders if e is not None for p in e.parameters())
     assert any(p.requires_grad for p in policy.parameters())  # the rest trains
     picks = [(0, 3), (1, 17), (0, 30)]
     fast = windows(train_eps, picks, config)
-    full = windows(train_eps, picks, dataclasses.replace(config, cache_features=False))
+    full = windows(train_eps, picks, dataclasses.replace(config, cache_features=False, standardize_features=False,
+                                                 finetune_layer4=False))
     assert "images" not in fast and "tactile" not in fast
     assert ("image_features" in fast) == policy.config.uses_vision and ("tactile_features" in fast) == policy.config.uses_tactile
+    if config.finetune_layer4 and config.uses_vision:  # the cache holds layer3's maps of the 32 x 48 images
+        assert fast["image_features"].shape[2:] == (256, 2, 3)
     policy.eval()
     torch.testing.assert_close(_chunk(policy, fast), _chunk(policy, full), rtol=1e-4, atol=1e-5)
 
@@ -76,4 +84,65 @@ def test_training_on_cached_features_deploys_with_live_encoders(small_bags, tmp_
     goal = policy.select_action({"images": {c: np.zeros((48, 64, 3), np.uint8) for c in ("wrist", "front")},
                                  "tactile": np.zeros((240, 320, 3), np.float32), "ee_pos": np.array([0.5, 0, 0.2]),
                                  "gripper_width": 0.02})
+    assert goal.shape == (4,) and np.all(np.isfinite(goal))
+
+
+def test_standardized_features_are_centred_scaled_and_saved_with_the_policy(small_bags, tmp_path):
+    """`standardize_features`: the policy reads each feature at mean 0, std 1 over the training
+    frames; the statistics travel in the checkpoint, so the deployed policy reads live maps the same
+    way; the cache's keys do not depend on them; without cache_features it is refused."""
+    with pytest.raises(ValueError, match="standardize_features needs cache_features"):
+        make_config("act", "cpu", "vision", overrides=["standardize_features=true"])
+    config = make_config("act", "cpu", "visuotactile", overrides=TINY["act"] + [
+        "cache_features=true", "standardize_features=true", "steps=2", "val_every=2", "val_samples=4"])
+    policy, _, train_eps, _ = setup("act", small_bags, config, tmp_path / "episodes")
+    for name, frames in (("image_features", np.concatenate([e.features["image_features"][::4] for e in train_eps])),
+                         ("tactile_features", np.concatenate([e.features["tactile_features"][::4] for e in train_eps]))):
+        raw = torch.from_numpy(np.asarray(frames))
+        read = policy.norm.features(name, raw)
+        assert not torch.allclose(read, raw)
+        spread = raw.double().std(dim=0, unbiased=False)
+        live = spread > 0.02 * spread.median()  # units that fire on these frames (the rest: divided by a floor)
+        torch.testing.assert_close(read.mean(dim=0), torch.zeros_like(read[0]), atol=1e-3, rtol=0)
+        torch.testing.assert_close(read.std(dim=0, unbiased=False)[live], torch.ones_like(read[0])[live], atol=1e-3,
+                                   rtol=1e-3)
+    assert set(feature_stats(train_eps)) == {"image_features", "tactile_features"}
+    plain = make_config("act", "cpu", "visuotactile", overrides=TINY["act"] + ["cache_features=true"])
+    assert encoder_digest(policy) == encoder_digest(setup("act", small_bags, plain, tmp_path / "episodes")[0])
+
+    train("act", small_bags, config, tmp_path / "act.pt", cache_dir=tmp_path / "episodes", progress=False,
+          log=lambda *a: None)
+    deployed = load_policy(tmp_path / "act.pt", "visuotactile")
+    trained, _, train_eps, _ = setup("act", small_bags, config, tmp_path / "episodes")
+    trained.load_state_dict(deployed.state_dict())
+    trained.eval()
+    picks = [(0, 3), (1, 17)]
+    full = windows(train_eps, picks, dataclasses.replace(config, cache_features=False, standardize_features=False,
+                                                 finetune_layer4=False))
+    fast = windows(train_eps, picks, config)
+    torch.testing.assert_close(deployed.predict_chunk(full), trained.predict_chunk(fast), rtol=1e-4, atol=1e-5)
+
+
+def test_finetune_layer4_trains_the_last_stage_alone(small_bags, tmp_path):
+    """`finetune_layer4`: training on cached layer3 maps moves the vision encoder's layer4 and nothing
+    before it (nor the tactile encoder); the saved policy deploys on live images."""
+    with pytest.raises(ValueError, match="finetune_layer4 trains on cached layer3 maps"):
+        make_config("act", "cpu", "vision", overrides=["finetune_layer4=true"])
+    config = make_config("act", "cpu", "visuotactile", overrides=TINY["act"] + [
+        "cache_features=true", "finetune_layer4=true", "steps=3", "val_every=3", "val_samples=4", "lr_backbone=1e-2"])
+    train("act", small_bags, config, tmp_path / "act.pt", cache_dir=tmp_path / "episodes", progress=False,
+          log=lambda *a: None)
+    trained = load_policy(tmp_path / "act.pt", "visuotactile")
+    torch.manual_seed(0)
+    start = setup("act", small_bags, config, tmp_path / "episodes")[0]
+    for name, before in start.vision_encoder.state_dict().items():
+        after = trained.vision_encoder.state_dict()[name]
+        if name.startswith("layer4.") and name.endswith("conv1.weight"):
+            assert not torch.allclose(before, after), name
+        elif not name.startswith("layer4."):
+            torch.testing.assert_close(before, after, msg=name)
+    torch.testing.assert_close(start.tactile_encoder.state_dict(), trained.tactile_encoder.state_dict())
+    goal = trained.select_action({"images": {c: np.zeros((48, 64, 3), np.uint8) for c in ("wrist", "front")},
+                                  "tactile": np.zeros((240, 320, 3), np.float32), "ee_pos": np.array([0.5, 0, 0.2]),
+                                  "gripper_width": 0.02})
     assert goal.shape == (4,) and np.all(np.isfinite(goal))

@@ -63,12 +63,16 @@ class ResNet18(nn.Module):
                 nn.init.zeros_(block.bn2.weight)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.layer4(self.trunk(x))
+
+    def trunk(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, in_channels, H, W) -> (B, 256, H/16, W/16): every layer before layer4."""
         if x.device.type == "cpu" and not self._records_graph(x):
             # forward only (inference, or a frozen encoder in training): oneDNN's channels-last kernels are faster
             # on the CPU there (max pooling about 10x), while training is faster in the default layout
             x = x.contiguous(memory_format=torch.channels_last)
         x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
-        return self.layer4(self.layer3(self.layer2(self.layer1(x))))
+        return self.layer3(self.layer2(self.layer1(x)))
 
     def _records_graph(self, x: torch.Tensor) -> bool:
         return torch.is_grad_enabled() and (x.requires_grad or any(p.requires_grad for p in self.parameters()))

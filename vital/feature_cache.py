@@ -7,7 +7,8 @@ With every encoder frozen, a training step that runs the ResNet-18s recomputes t
 the same frames again and again: on a CPU that is most of the step. Here each frame's maps are
 computed once, with the policy's own encoders and normalisation, stored as float32 .npy files and
 memory-mapped, under a key of the episode's cache entry, its trimmed span and the encoders' weights;
-the policy reads them as it would read its encoders' outputs (`Policy.image_features`). Inference
+the policy reads them as it would read its encoders' outputs (`Policy.image_features`). With
+`finetune_layer4` the vision maps stored are layer3's, and the policy runs its training layer4 on them. Inference
 runs the encoders on the live images, so a trained policy deploys as any other.
 """
 
@@ -34,13 +35,14 @@ def encoder_digest(policy) -> str:
     cfg = policy.config
     digest.update(json.dumps({"version": CACHE_VERSION, "cameras": list(cfg.cameras) if cfg.uses_vision else [],
                               "image_size": list(cfg.image_size), "tactile_size": list(cfg.tactile_size),
-                              "tactile": cfg.uses_tactile}).encode())
+                              "tactile": cfg.uses_tactile,
+                              **({"layer3": True} if cfg.finetune_layer4 else {})}).encode())
     modules = [*policy.vision_encoders(), getattr(policy, "tactile_encoder", None), policy.norm]
     for module in modules:
         if module is None:
             continue
         for name, tensor in module.state_dict().items():
-            if module is policy.norm and not name.startswith(("image", "tactile")):
+            if module is policy.norm and (not name.startswith(("image", "tactile")) or "features" in name):
                 continue
             digest.update(name.encode())
             digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
@@ -59,11 +61,11 @@ def encode_episode(policy, episode: Episode, batch_size: int = 32) -> dict[str, 
         if cfg.uses_vision:
             images = torch.from_numpy(np.array(episode.images[frames]))
             batch["images"] = images.float().div_(255.0).permute(0, 1, 4, 2, 3).to(device)
-            out.setdefault("image_features", []).append(policy.image_features(batch).float().cpu().numpy())
+            out.setdefault("image_features", []).append(policy.encode_images(batch, trunk=cfg.finetune_layer4).float().cpu().numpy())
         if cfg.uses_tactile:
             tactile = torch.from_numpy(np.array(episode.tactile[frames])).float().permute(0, 3, 1, 2)
             batch["tactile"] = tactile.to(device)
-            out.setdefault("tactile_features", []).append(policy.tactile_features(batch).float().cpu().numpy())
+            out.setdefault("tactile_features", []).append(policy.encode_tactile(batch).float().cpu().numpy())
     return {name: np.concatenate(parts) for name, parts in out.items()}
 
 
@@ -95,3 +97,20 @@ def attach_features(policy, episodes: list[Episode], cache_dir: Path | None = No
     if computed:
         log(f"encoder features: computed {computed} of {len(episodes)} episodes, cached under {root}")
     return episodes
+
+
+def feature_stats(episodes: list[Episode], stride: int = 4) -> dict[str, dict[str, np.ndarray]]:
+    """Mean and std of every encoder feature (each camera, channel and map cell) over every
+    ``stride``-th frame of ``episodes``' cached features: {"image_features": {"mean", "std"}, ...},
+    each shaped as one frame's maps. A feature whose std is under 1% of the median feature's (a
+    unit that never fires) is divided by that floor instead."""
+    out = {}
+    for name in NAMES:
+        arrays = [np.asarray(e.features[name][::stride], dtype=np.float64) for e in episodes if name in e.features]
+        if not arrays:
+            continue
+        frames = np.concatenate(arrays)
+        mean, std = frames.mean(axis=0), frames.std(axis=0)
+        floor = max(0.01 * float(np.median(std)), 1e-6)
+        out[name] = {"mean": mean.astype(np.float32), "std": np.maximum(std, floor).astype(np.float32)}
+    return out

@@ -215,9 +215,11 @@ def setup(policy_name: str, bags: Path, config, cache_dir: Path | None = None,
     policy.freeze_encoders()
     policy.to(device)
     if uses_cached_features(config):
-        from .feature_cache import attach_features  # needed only by runs on cached features
+        from .feature_cache import attach_features, feature_stats  # needed only by runs on cached features
 
         attach_features(policy, train_eps + val_eps, cache_dir, progress=progress)
+        if config.standardize_features:
+            policy.set_feature_stats(feature_stats(train_eps))
     # fused: on a CPU, AdamW's default loop over tensors takes nearly as long as the backward pass
     optimiser = torch.optim.AdamW(policy.optim_groups(), weight_decay=config.weight_decay, fused=True)
     return policy, optimiser, train_eps, val_eps

@@ -47,6 +47,16 @@ class PolicyConfig:
             (`vital.feature_cache`): every encoder is then frozen, random ones included, and a step
             costs the transformer or UNet alone. Inference runs the same frozen encoders on the
             live images, so deployment is unchanged.
+        finetune_layer4: with cache_features, the cache holds the vision encoders' layer3 maps and
+            their last stage (layer4, 8.4 M of a ResNet-18's 11.2 M weights) trains at lr_backbone on
+            them: the task reshapes the features at a fraction of a fine-tuned step's cost (the
+            tactile encoder and the vision encoders' earlier layers stay frozen).
+        standardize_features: with cache_features, each encoder feature (camera, channel, map cell)
+            is standardised by its mean and std over the training frames before the policy reads
+            it, as a linear probe reads them (docs/results/analysis/feature_probe.py); live and
+            cached maps alike, so deployment sees what training saw. Post-ReLU maps are
+            non-negative with scales that differ by orders of magnitude between channels: under
+            Adam a first-layer weight moves its output in proportion to its input's scale.
         steps, batch_size, lr, lr_backbone, weight_decay: optimisation.
         lr_schedule: "constant" or "cosine" (decay to 0 at ``steps``), after ``warmup_steps`` of
             linear warm-up.
@@ -83,6 +93,8 @@ class PolicyConfig:
     freeze_tactile: bool = True
     freeze_vision: bool = False
     cache_features: bool = False
+    finetune_layer4: bool = False
+    standardize_features: bool = False
     steps: int = 20000
     batch_size: int = 8
     lr: float = 1e-4
@@ -124,6 +136,15 @@ class PolicyConfig:
         if self.random_shift and self.cache_features:
             raise ValueError(f"{type(self).__name__}: random_shift moves camera images and cache_features trains "
                              "on features computed once from the unshifted ones; choose one")
+        if self.finetune_layer4 and not self.cache_features:
+            raise ValueError(f"{type(self).__name__}: finetune_layer4 trains on cached layer3 maps: it needs "
+                             "cache_features (without it, freeze_vision=false fine-tunes every layer)")
+        if self.finetune_layer4 and self.standardize_features:
+            raise ValueError(f"{type(self).__name__}: standardize_features fixes the statistics of maps that "
+                             "finetune_layer4 keeps changing; choose one")
+        if self.standardize_features and not self.cache_features:
+            raise ValueError(f"{type(self).__name__}: standardize_features needs cache_features (fixed encoders whose "
+                             "features have fixed statistics)")
         for name in ("lr", "lr_backbone"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{type(self).__name__}.{name} must be positive, got {getattr(self, name)!r}")
@@ -156,6 +177,14 @@ class Normalisation(nn.Module):
 
     def tactile(self, x: torch.Tensor) -> torch.Tensor:
         return (x - self.tactile_mean.view(3, 1, 1)) / self.tactile_std.view(3, 1, 1)
+
+    def features(self, name: str, x: torch.Tensor) -> torch.Tensor:
+        """Encoder maps ``name`` ("image_features" (..., cameras, 512, h, w), "tactile_features"
+        (..., 512, h, w)) standardised per feature, where the statistics exist (`standardize_features`)."""
+        mean = getattr(self, f"{name}_mean", None)
+        if mean is None:
+            return x
+        return (x - mean) / getattr(self, f"{name}_std")
 
     def state(self, x: torch.Tensor) -> torch.Tensor:
         return (x - self.state_mean) / self.state_std
@@ -218,11 +247,14 @@ class Policy(nn.Module):
 
     def freeze_encoders(self) -> None:
         """Fix the encoders the configuration keeps fixed: the vision ones with freeze_vision, a
-        pretrained tactile one with freeze_tactile, and all of them with cache_features."""
+        pretrained tactile one with freeze_tactile, and all of them with cache_features (but the vision
+        encoders' layer4 with finetune_layer4)."""
         cfg = self.config
         if cfg.freeze_vision or cfg.cache_features:
             for encoder in self.vision_encoders():
                 encoder.requires_grad_(False)
+                if cfg.cache_features and cfg.finetune_layer4:
+                    encoder.layer4.requires_grad_(True)
         if hasattr(self, "tactile_encoder") and (cfg.cache_features or (cfg.freeze_tactile and cfg.encoders)):
             self.tactile_encoder.requires_grad_(False)
 
@@ -231,14 +263,26 @@ class Policy(nn.Module):
         training mode with ``random_shift``), or the cached ones the batch carries as ``image_features``
         (`vital.feature_cache`)."""
         if "image_features" in batch:
-            return batch["image_features"]
+            maps = batch["image_features"]
+            if self.config.finetune_layer4:  # cached layer3 maps
+                maps = self._per_camera(lambda encoder, x: encoder.layer4(x), maps)
+            return self.norm.features("image_features", maps)
+        return self.norm.features("image_features", self.encode_images(batch))
+
+    def encode_images(self, batch: dict, trunk: bool = False) -> torch.Tensor:
+        """(B, cameras, 512, h, w): the vision encoders' own maps of ``batch["images"]`` (what the feature
+        cache stores); with ``trunk`` their layer3 maps, (B, cameras, 256, 2h, 2w)."""
         images = self.norm.images(batch["images"])  # (B, C, 3, H, W)
         if self.training and self.config.random_shift:
             images = random_shift(images.flatten(0, 1), self.config.random_shift).unflatten(0, images.shape[:2])
+        return self._per_camera(lambda encoder, x: encoder.trunk(x) if trunk else encoder(x), images)
+
+    def _per_camera(self, run, x: torch.Tensor) -> torch.Tensor:
+        """``run(encoder, (B, ...))`` on each camera's slice of ``x`` (B, cameras, ...) with its encoder."""
         encoders = self.vision_encoders()
         if len(encoders) == 1:  # one encoder shared by the cameras: one call on every image
-            return encoders[0](images.flatten(0, 1)).unflatten(0, images.shape[:2])
-        return torch.stack([encoder(images[:, c]) for c, encoder in enumerate(encoders)], dim=1)
+            return run(encoders[0], x.flatten(0, 1)).unflatten(0, x.shape[:2])
+        return torch.stack([run(encoder, x[:, c]) for c, encoder in enumerate(encoders)], dim=1)
 
     def state_inputs(self, batch: dict) -> torch.Tensor:
         """(B, 4): the normalised state the policy reads; in training mode with ``state_dropout`` each
@@ -259,10 +303,24 @@ class Policy(nn.Module):
         return torch.cat(parts, dim=-1)
 
     def tactile_features(self, batch: dict) -> torch.Tensor:
-        """(B, 512, h, w): the tactile encoder's map of ``batch["tactile"]``, or the cached ``tactile_features``."""
+        """(B, 512, h, w): the tactile encoder's map of ``batch["tactile"]``, or the cached ``tactile_features``
+        (standardised with `standardize_features`)."""
         if "tactile_features" in batch:
-            return batch["tactile_features"]
+            return self.norm.features("tactile_features", batch["tactile_features"])
+        return self.norm.features("tactile_features", self.encode_tactile(batch))
+
+    def encode_tactile(self, batch: dict) -> torch.Tensor:
+        """(B, 512, h, w): the tactile encoder's own map of ``batch["tactile"]``."""
         return self.tactile_encoder(self.norm.tactile(batch["tactile"]))
+
+    def set_feature_stats(self, stats: dict) -> None:
+        """Add the encoder features' statistics ({"image_features": {"mean", "std"}, ...}, arrays shaped as
+        one frame's maps) to the policy's normalisation, and to ``stats`` so that checkpoints carry them."""
+        for name, values in stats.items():
+            self.stats[name] = {part: np.asarray(v, dtype=np.float32).tolist() for part, v in values.items()}
+            for part, value in values.items():
+                buffer = torch.tensor(np.asarray(value), dtype=torch.float32, device=self.device)
+                self.norm.register_buffer(f"{name}_{part}", buffer)
 
     def load_pretrained(self, path: str) -> None:
         """Initialise the encoders from a `vital pretrain` file; freeze the tactile one if configured."""
