@@ -106,11 +106,19 @@ def feature_stats(episodes: list[Episode], stride: int = 4) -> dict[str, dict[st
     unit that never fires) is divided by that floor instead."""
     out = {}
     for name in NAMES:
-        arrays = [np.asarray(e.features[name][::stride], dtype=np.float64) for e in episodes if name in e.features]
-        if not arrays:
+        # Running sums, one episode at a time in float64: the frames are never all in memory at once.
+        count, total, squares = 0, 0.0, 0.0
+        for episode in episodes:
+            if name not in episode.features:
+                continue
+            frames = np.asarray(episode.features[name][::stride], dtype=np.float64)
+            count += len(frames)
+            total = total + frames.sum(axis=0)
+            squares = squares + np.square(frames).sum(axis=0)
+        if not count:
             continue
-        frames = np.concatenate(arrays)
-        mean, std = frames.mean(axis=0), frames.std(axis=0)
+        mean = total / count
+        std = np.sqrt(np.maximum(squares / count - np.square(mean), 0.0))
         floor = max(0.01 * float(np.median(std)), 1e-6)
         out[name] = {"mean": mean.astype(np.float32), "std": np.maximum(std, floor).astype(np.float32)}
     return out
