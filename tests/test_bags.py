@@ -152,6 +152,28 @@ def test_collect_writes_the_same_layout(tmp_path):
     assert json.loads(json.dumps(meta))  # plain data
 
 
+def test_collect_in_processes_gives_one_process_episodes_in_seed_order(tmp_path):
+    """Seeds 8-10 shared by two processes land as episode_0000..0002 in seed order, message for
+    message the episodes one process records, with no staging folder left behind."""
+    from vital.collect import collect
+
+    kwargs = dict(first_seed=8, height=24, width=32, progress=False, cameras=("wrist",))  # "10" < "8" as text
+    alone = collect("cube_stack", 3, tmp_path / "alone", **kwargs)
+    shared = collect("cube_stack", 3, tmp_path / "shared", workers=2, **kwargs)
+    assert [r["seed"] for r in shared] == [8, 9, 10] == [r["seed"] for r in alone]
+    folder = tmp_path / "shared" / "cube_stack"
+    assert [Path(r["path"]) for r in shared] == [folder / f"episode_{i:04d}" for i in range(3)]
+    assert sorted(p.name for p in (tmp_path / "shared").iterdir()) == ["cube_stack"]
+    for a, b in zip(alone, shared):
+        assert bags.read_metadata(b["path"])["custom_data"] == bags.read_metadata(a["path"])["custom_data"]
+        assert _poses(b["path"]) == _poses(a["path"]) and len(_poses(a["path"])) > 10
+
+
+def _poses(path) -> list[tuple]:
+    """The EE and goal positions an episode recorded, in order (stamps differ between runs)."""
+    return [(topic, *np.round(msg.pose_position(m), 9)) for topic, _, m in bags.read_messages(path, [t.EE_POSE, t.GOAL_POSE])]
+
+
 def test_sim_bags_hold_the_object_poses_every_step(small_bags):
     """/sim/object_poses in a `vital collect` bag: one PoseArray per step, stamped with the step, in
     the world frame, the task's objects in the documented order, as both independent readers see it."""

@@ -468,3 +468,35 @@ def test_learning_rate_schedules_and_their_checks(small_bags, tmp_path):
                        ("warmup_steps=-1", "warmup_steps must be >= 0")):
         with pytest.raises(ValueError, match=match):
             make_config("act", "cpu", "state", overrides=[bad])
+
+
+def test_weight_ema_averages_the_trainable_weights_and_copies_the_rest():
+    """After each update every trainable weight's average moves (1 - decay) of the way to it; frozen
+    weights stay the policy's and buffers follow it; a state of torch's AveragedModel loads."""
+    from torch import nn
+
+    from vital.ema import WeightEMA
+
+    torch.manual_seed(0)
+    model = nn.Sequential(nn.Linear(3, 4), nn.BatchNorm1d(4), nn.Linear(4, 2))
+    model[0].requires_grad_(False)
+    ema = WeightEMA(model, 0.9)
+    expected = model[2].weight.detach().clone()
+    for _ in range(3):
+        with torch.no_grad():
+            for p in model.parameters():
+                if p.requires_grad:
+                    p.add_(1.0)
+            model[1].running_mean.add_(0.5)
+        expected = 0.9 * expected + 0.1 * model[2].weight.detach()
+        ema.update()
+    torch.testing.assert_close(ema.module[2].weight, expected)
+    assert not torch.allclose(ema.module[2].weight, model[2].weight)
+    torch.testing.assert_close(ema.module[1].running_mean, model[1].running_mean)
+    torch.testing.assert_close(ema.module[0].weight, model[0].weight)  # frozen: never trained, never averaged
+    assert not any(p.requires_grad for p in ema.module.parameters())
+    old = torch.optim.swa_utils.AveragedModel(model)
+    ema.load_state_dict(old.state_dict())
+    torch.testing.assert_close(ema.module[2].weight, model[2].weight)
+    with pytest.raises(ValueError, match="ema_decay must be in"):
+        WeightEMA(model, 1.0)

@@ -1,6 +1,7 @@
 """`vital reproduce` end to end on a tiny grid: real bags, pretraining, training, evaluation in the
 lab, the report; a second run skips every finished cell. The paper's claims judged on hand-made cells."""
 
+import dataclasses
 import json
 import math
 
@@ -153,3 +154,29 @@ def test_claims_are_judged_by_the_stated_rule_on_hand_made_cells():
     assert "| -65% (n/a) |" in report_table("cube_stack", results)
     tiny_drop = report_table("cube_stack", {**results, "diffusion_tactile_vital": cell_summary(1, [0.0999])})
     assert "| +0% (n/a) |" in tiny_drop and "-0%" not in tiny_drop  # a change that rounds to 0 is not "-0%"
+
+
+def test_demo_recipes_are_valid_and_the_state_one_runs_end_to_end(tmp_path, monkeypatch, capsys):
+    """Every `vital demo` recipe's overrides build the configurations they name; the state recipe,
+    shrunk to 2 demos, 2 steps and 1 trial, collects, trains and evaluates in the lab and writes its
+    record, and says what it ran."""
+    from vital import demo
+    from vital.pretrain import make_config as pretrain_config
+    from vital.train import make_config as train_config
+
+    for recipe in demo.RECIPES.values():
+        config = train_config("act", "cpu", recipe.modality, None, list(recipe.train))
+        assert config.modality == recipe.modality and config.steps == 3000
+        if recipe.encoders == "vital":
+            assert pretrain_config("cpu", list(recipe.pretrain)).temperature == 0.1
+    small = dataclasses.replace(demo.RECIPES["state"], train=demo.RECIPES["state"].train + (
+        "steps=2", "val_every=2", "hidden_dim=32", "feedforward_dim=64", "encoder_layers=1", "decoder_layers=1",
+        "heads=2", "horizon=8"))
+    monkeypatch.setitem(demo.RECIPES, "small", small)
+    results = demo.end_to_end(tmp_path, recipe="small", episodes=2, trials=1)
+    record = json.loads((tmp_path / "cube_stack_act_state.json").read_text())
+    assert record["trials"] == 1 and record["modality"] == "state" and "recipe 'state'" in record["recipe"]
+    assert results["act_state"]["success_rate"] == record["success_rate"]
+    assert sorted(p.name for p in (tmp_path / "bags" / "cube_stack").iterdir()) == ["episode_0000", "episode_0001"]
+    printed = capsys.readouterr().out
+    assert "privileged-state policy" in printed and "cube_stack, ACT state: " in printed

@@ -21,7 +21,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     run_demo(Path(args.out), tasks=args.task, seed=args.seed)
     if not args.scripted_only:
-        end_to_end(Path(args.out), episodes=args.episodes, trials=args.trials)
+        end_to_end(Path(args.out), recipe=args.recipe, episodes=args.episodes, trials=args.trials)
     return 0
 
 
@@ -421,7 +421,8 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     from .collect import collect
 
     results = collect(args.task, args.episodes, Path(args.out), first_seed=args.seed, pad=args.pad,
-                      height=args.height, width=args.width, cameras=args.cameras, dart_noise=args.dart_noise)
+                      height=args.height, width=args.width, cameras=args.cameras, dart_noise=args.dart_noise,
+                      workers=args.workers)
     print(f"{args.task}: {sum(r['success'] for r in results)}/{len(results)} successful episodes under "
           f"{Path(args.out) / args.task}")
     return 0
@@ -475,6 +476,8 @@ def _add_recording_commands(sub, bench_sub) -> None:
     collect.add_argument("--dart-noise", type=float, default=0.0, metavar="M",
                          help="DART corrective noise: std (m) on the executed goals, the operator's goal "
                               "recorded as the label (default: 0, off)")
+    collect.add_argument("--workers", type=int, default=1,
+                         help="processes sharing the seeds; the episodes land in seed order (default: 1)")
     collect.set_defaults(func=_cmd_collect)
     bags = sub.add_parser("bags", help="list finished and unfinished episode bags; recover cut ones")
     bags.add_argument("root", nargs="?", default="bags")
@@ -512,8 +515,13 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--task", type=_task, action="append", help="task (repeatable; default: all)")
     demo.add_argument("--seed", type=int, default=0, help="episode seed (default: 0)")
     demo.add_argument("--scripted-only", action="store_true", help="only the scripted episodes, no learning")
-    demo.add_argument("--episodes", type=int, default=10, help="demos collected for the end-to-end run")
-    demo.add_argument("--trials", type=int, default=4, help="evaluation trials of the end-to-end run")
+    demo.add_argument("--recipe", choices=("state", "vital"), default="state",
+                      help="end-to-end run: state (privileged sim state, cube_stack, about 9 min) or vital "
+                           "(pretraining, visuo-tactile ACT, usb_plug, about 21 min); printed when it starts")
+    demo.add_argument("--episodes", type=int, default=None, help="demos collected for the end-to-end run "
+                      "(default: the recipe's, 40)")
+    demo.add_argument("--trials", type=int, default=None, help="evaluation trials of the end-to-end run "
+                      "(default: the recipe's, 10)")
     demo.set_defaults(func=_cmd_demo, trains=True)
 
     figure = sub.add_parser("figure", help="figures from the simulated lab")

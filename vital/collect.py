@@ -10,11 +10,15 @@ the operator's goal plus Gaussian noise of that std (m) on x, y, z, while the ba
 the operator intended, so the demos show how to recover from the deviations a learnt policy makes.
 ``cameras`` (default: all six) chooses the rendered cameras; none gives physics-only bags (EE,
 gripper, GelSight, goals and object poses), enough for the state modality and about three times
-faster (docs/results/recipe.md).
+faster (docs/results/recipe.md). ``workers`` shares the seeds among processes (1.4x with two on
+the 2-core machine, docs/benchmarks.md); the episodes still land in seed order.
 """
 
 from __future__ import annotations
 
+import multiprocessing
+import shutil
+import tempfile
 import time
 from pathlib import Path
 
@@ -79,17 +83,62 @@ def record_episode(lab: Lab, path: Path, task: str, seed: int, pad: str = "train
 
 def collect(task: str, episodes: int, out: Path, first_seed: int = 0, pad: str = "train",
             height: int = 240, width: int = 320, progress: bool = True, cameras: tuple[str, ...] | None = None,
-            dart_noise: float = 0.0) -> list[dict]:
+            dart_noise: float = 0.0, workers: int = 1) -> list[dict]:
     """Record ``episodes`` scripted episodes with seeds first_seed, first_seed + 1, ... under out/<task>/;
-    ``cameras`` None records all six, () none."""
+    ``cameras`` None records all six, () none. With ``workers`` > 1 the seeds are shared among that
+    many processes, each recording into a staging folder of its own under out/; the finished
+    episodes then move into out/<task>/ in seed order, so the folder reads as one process made it."""
     if episodes <= 0:
         raise ValueError(f"--episodes must be positive, got {episodes}")
+    if workers < 1:
+        raise ValueError(f"--workers must be at least 1, got {workers}")
+    seeds = list(range(first_seed, first_seed + episodes))
+    job = dict(task=task, out=str(out), pad=pad, height=height, width=width, cameras=cameras, dart_noise=dart_noise)
+    if workers == 1:
+        return _collect_seeds(seeds, progress=progress, **job)
+    return _collect_parallel(seeds, workers, progress, job)
+
+
+def _collect_seeds(seeds: list[int], task: str, out: str, pad: str, height: int, width: int,
+                   cameras: tuple[str, ...] | None, dart_noise: float, progress: bool = False) -> list[dict]:
     results = []
     chosen = {} if cameras is None else {"cameras": tuple(cameras), "render": bool(cameras)}
     with Lab(LabConfig(height=height, width=width, **chosen)) as lab:
-        bar = tqdm(range(episodes), desc=f"collect {task}", unit="episode", disable=not progress)
-        for i in bar:
-            result = record_episode(lab, bags.episode_dir(out, task), task, first_seed + i, pad, dart_noise)
+        bar = tqdm(seeds, desc=f"collect {task}", unit="episode", disable=not progress)
+        for seed in bar:
+            result = record_episode(lab, bags.episode_dir(Path(out), task), task, seed, pad, dart_noise)
             results.append(result)
             bar.set_postfix(success=f"{sum(r['success'] for r in results)}/{len(results)}")
+    return results
+
+
+def _collect_staged(args: tuple[list[int], dict]) -> list[dict]:
+    seeds, job = args
+    return _collect_seeds(seeds, **job)
+
+
+def _collect_parallel(seeds: list[int], workers: int, progress: bool, job: dict) -> list[dict]:
+    out, task = Path(job["out"]), job["task"]
+    out.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=".collect-", dir=out))
+    shares = [seeds[i::workers] for i in range(workers)]  # interleaved: the workers finish together
+    jobs = [(share, {**job, "out": str(staging / f"worker{i}")}) for i, share in enumerate(shares) if share]
+    if progress:
+        print(f"collect {task}: {len(seeds)} episodes in {len(jobs)} processes")
+    try:
+        with multiprocessing.get_context("spawn").Pool(len(jobs)) as pool:
+            results = [r for part in pool.map(_collect_staged, jobs) for r in part]
+    finally:  # whatever finished moves in, also after an error or Ctrl-C
+        finished = sorted((int(bags.read_metadata(p)["custom_data"]["seed"]), p) for p in
+                          (q for w in staging.iterdir() for q in bags.scan(w)["finished"]))
+        moved = {}
+        for seed, path in finished:
+            target = bags.episode_dir(out, task)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            path.rename(target)
+            moved[str(path)] = str(target)
+        shutil.rmtree(staging, ignore_errors=True)
+    results = sorted(results, key=lambda r: r["seed"])
+    for r in results:
+        r["path"] = moved.get(r["path"], r["path"])
     return results

@@ -2,14 +2,15 @@
 
 1. the scripted operator through each task: for each a contact sheet PNG (six cameras across, key
    moments down) and an MP4 of the six cameras tiled 2 x 3, plus summary.json with the outcomes;
-2. end to end (``end_to_end``): collect a few usb_plug demos, VITaL-pretrain the encoders, train
-   one policy (ACT, visuo-tactile, on the pretrained encoders), evaluate a few trials with the
-   paper's protocol and print the table: `vital reproduce` on a one-cell grid with short runs.
+2. end to end (``end_to_end``): collect usb_plug demos, VITaL-pretrain the encoders, train one
+   policy (ACT, visuo-tactile, on the pretrained encoders), evaluate it with the paper's protocol
+   and print the recipe and the table: `vital reproduce` on a one-cell grid with the demo's recipe.
 """
 
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -64,21 +65,91 @@ def run_demo(out: Path, tasks: list[str] | None = None, seed: int = 0, moments: 
     return summary
 
 
-# Short runs of the cpu profile, so that the demo ends within 15 minutes even on the slowest 2-core
-# machine seen (13 min there; docs/benchmarks.md); `vital reproduce` uses the profile's own lengths.
-DEMO_PRETRAIN = ["steps=150", "val_every=50"]
-DEMO_TRAIN = ["steps=400", "val_every=100"]
+@dataclass(frozen=True)
+class Recipe:
+    """What `vital demo` runs end to end: demos of ``task`` (seeds 0..), one ACT cell, the paper's
+    evaluation protocol on ``trials`` seeds from 1000."""
+
+    name: str
+    task: str
+    modality: str
+    encoders: str                    # "vital" (pretrained on the demos first) or "random"
+    episodes: int
+    collect: dict                    # `vital.collect.collect` options
+    pretrain: tuple[str, ...] = ()   # `vital pretrain` overrides of the cpu profile
+    train: tuple[str, ...] = ()      # `vital train act` overrides of the cpu profile
+    trials: int = 10
+    why: str = ""
+
+    def describe(self, episodes: int, trials: int) -> str:
+        collected = ", ".join(f"{k}={v}" for k, v in self.collect.items())
+        text = f"recipe {self.name!r}: {self.task}, {episodes} scripted demos (seeds 0..{episodes - 1}; {collected}); "
+        if self.encoders == "vital":
+            text += f"VITaL pretraining (cpu profile + {' '.join(self.pretrain)}); "
+        text += (f"ACT {self.modality} on {self.encoders} encoders (cpu profile + {' '.join(self.train)}); "
+                 f"{trials} trials with the paper's protocol (2.5 mm goal noise, test pad, 300 steps, seeds 1000..)")
+        return text + (f"\n  {self.why}" if self.why else "")
 
 
-def end_to_end(out: Path, episodes: int = 10, trials: int = 4) -> dict:
-    """The pipeline on ``episodes`` demos under out/bags, results under out/grid, the report in out/."""
-    from .reproduce import Cell, report_table, reproduce
+RECIPES = {
+    # Inside the demo's 15 minutes with a policy that works (docs/results/recipe.md, "A demo that
+    # works"): privileged simulation state (the objects' poses from /sim/object_poses, sim-only),
+    # no cameras to render or encode, the stacking recipe of part 1 of issue 22 on 40 demos.
+    "state": Recipe("state", "cube_stack", "state", "random", 40, dict(cameras=(), workers=2),
+                    train=("steps=3000", "val_every=1000", "ensemble_k=0.01", "lr_schedule=cosine",
+                           "warmup_steps=300"),
+                    why="a privileged-state policy: it checks demos, trainer, actions and control in minutes, "
+                        "but reads the sim's object poses, so it is no deployable policy; `--recipe vital` "
+                        "runs the paper's pipeline with cameras and touch (about 21 minutes here)."),
+    # The paper's pipeline at the smallest size measured to work at all: usb_plug (its holder and hub
+    # stand still), DART demos, a 300-step pretraining at temperature 0.1 (at the authors' 1.0 the
+    # logits of unit vectors span only [-1, 1] and 300 steps learn little), ACT on cached frozen features.
+    "vital": Recipe("vital", "usb_plug", "visuotactile", "vital", 40, dict(dart_noise=0.0025, workers=2),
+                    pretrain=("steps=300", "val_every=100", "temperature=0.1"),
+                    train=("steps=3000", "val_every=1000", "cache_features=true", "lr=3e-4", "lr_schedule=cosine",
+                           "warmup_steps=300")),
+}
+DEFAULT_RECIPE = "state"
 
-    results = reproduce("usb_plug", "cpu", bags=out / "bags", runs=out / "grid", docs=out, episodes=episodes,
-                        trials=trials, grid=[Cell("act", "visuotactile", "vital")],
-                        pretrain_overrides=DEMO_PRETRAIN, train_overrides=DEMO_TRAIN,
-                        eval_every=0,  # no rollout checks: they would double the demo's time
-                        command=f"vital demo --out {out}  (end to end: {episodes} demos, {trials} trials)")
-    print(report_table("usb_plug", results))
-    print(f"report: {out / 'usb_plug_cpu.md'}")
-    return results
+
+def end_to_end(out: Path, recipe: str = DEFAULT_RECIPE, episodes: int | None = None,
+               trials: int | None = None) -> dict:
+    """The pipeline on the recipe's demos under out/bags, runs under out/grid, the report in out/;
+    resumable (finished demos, encoders and checkpoints are reused)."""
+    from .reproduce import Cell, ensure_demos, report_table, reproduce
+
+    chosen = RECIPES[recipe]
+    episodes = chosen.episodes if episodes is None else episodes
+    trials = chosen.trials if trials is None else trials
+    print(chosen.describe(episodes, trials))
+    folder = ensure_demos(out / "bags", chosen.task, episodes, **chosen.collect)
+    if chosen.modality != "state":
+        results = reproduce(chosen.task, "cpu", bags=out / "bags", runs=out / "grid", docs=out, episodes=episodes,
+                            trials=trials, grid=[Cell("act", chosen.modality, chosen.encoders)],
+                            pretrain_overrides=list(chosen.pretrain), train_overrides=list(chosen.train),
+                            eval_every=0,  # no rollout checks: they would double the demo's time
+                            command=f"vital demo --out {out} --recipe {recipe}")
+        print(report_table(chosen.task, results))
+        print(f"report: {out / f'{chosen.task}_cpu.md'}")
+        return results
+    return _state_cell(out, chosen, folder, trials)
+
+
+def _state_cell(out: Path, chosen: Recipe, folder: Path, trials: int) -> dict:
+    """Train and evaluate the state cell (not a cell of the paper's grid, so not in its report)."""
+    from .evaluate import evaluate
+    from .train import make_config, train
+
+    checkpoint = out / "grid" / f"act_{chosen.modality}.pt"
+    record_path = out / f"{chosen.task}_act_{chosen.modality}.json"
+    config = make_config("act", "cpu", chosen.modality, None, list(chosen.train))
+    train("act", folder, config, checkpoint)
+    result = evaluate(checkpoint, chosen.task, trials=trials, workers=2,
+                      video_dir=out / "grid" / "videos" / f"act_{chosen.modality}")
+    result.update(recipe=chosen.describe(len(list(folder.glob("episode_*"))), trials))
+    record_path.write_text(json.dumps(result, indent=2) + "\n")
+    low, high = result["wilson_95"]
+    print(f"{chosen.task}, ACT {chosen.modality}: {result['success_rate'] * trials:.0f}/{trials} succeeded "
+          f"({100 * result['success_rate']:.0f}%, Wilson 95% [{100 * low:.0f}%, {100 * high:.0f}%]), "
+          f"milestones {result['milestones']}; record {record_path}")
+    return {f"act_{chosen.modality}": result}

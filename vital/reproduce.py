@@ -57,8 +57,9 @@ def cells(policies=POLICIES, modalities=MODALITIES, inits=INITS) -> list[Cell]:
             for i in INITS if i in inits]
 
 
-def ensure_demos(bags: Path, task: str, episodes: int, log=print) -> Path:
-    """<bags>/<task> with at least ``episodes`` finished bags: missing seeds 0, 1, ... are collected."""
+def ensure_demos(bags: Path, task: str, episodes: int, log=print, **collect_options) -> Path:
+    """<bags>/<task> with at least ``episodes`` finished bags: missing seeds 0, 1, ... are collected
+    (``collect_options``: `vital.collect.collect`'s cameras, dart_noise, workers, ...)."""
     from .collect import collect
 
     folder = Path(bags) / task
@@ -69,12 +70,18 @@ def ensure_demos(bags: Path, task: str, episodes: int, log=print) -> Path:
         if seed not in have:
             missing.append(seed)
         seed += 1
-    if missing:
-        log(f"collecting {len(missing)} demonstrations of {task} ({len(have)} found under {folder})")
-        for seed in missing:
-            collect(task, 1, Path(bags), first_seed=seed, progress=False)
-    else:
+    if not missing:
         log(f"reusing {len(have)} demonstrations under {folder}")
+        return folder
+    log(f"collecting {len(missing)} demonstrations of {task} ({len(have)} found under {folder})")
+    runs = []  # the missing seeds as runs of consecutive ones, one `collect` each
+    for seed in missing:
+        if runs and seed == runs[-1][0] + runs[-1][1]:
+            runs[-1][1] += 1
+        else:
+            runs.append([seed, 1])
+    for first, count in runs:
+        collect(task, count, Path(bags), first_seed=first, progress=False, **collect_options)
     return folder
 
 

@@ -35,6 +35,7 @@ from .dataset import (Episode, Preprocessing, channel_stats, load_episodes, norm
                       trim_idle_start)
 from .policies import PROFILES, Policy, PolicyConfig, policy_class
 from .device import Distributed, autocast, cpu_state_dict, grad_scaler, resolve_device, to_device
+from .ema import WeightEMA
 from .loader import step_loader
 
 
@@ -301,7 +302,7 @@ def train(policy_name: str, bags: Path, config, out: Path, cache_dir: Path | Non
     scaler = grad_scaler(device)
     ema = None
     if config.ema_decay > 0:
-        ema = torch.optim.swa_utils.AveragedModel(policy, multi_avg_fn=torch.optim.swa_utils.get_ema_multi_avg_fn(config.ema_decay))
+        ema = WeightEMA(policy, config.ema_decay)
     val_picks = random_picks(val_eps, config.val_samples, np.random.default_rng([config.seed, 10**9])) if val_eps else []
 
     resume_path = out.with_name(out.name + ".resume.pt")
@@ -374,7 +375,7 @@ def train(policy_name: str, bags: Path, config, out: Path, cache_dir: Path | Non
         loss, info = train_step(wrapped, policy, optimiser, scaler, batch, device)
         schedule.step()
         if ema is not None:
-            ema.update_parameters(policy)
+            ema.update()
         losses.append(dist.mean(loss.item()))
         if step == 0:
             metrics["first_step_loss"] = losses[-1]
