@@ -516,7 +516,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=0, help="episode seed (default: 0)")
     demo.add_argument("--scripted-only", action="store_true", help="only the scripted episodes, no learning")
     demo.add_argument("--recipe", choices=("state", "vital"), default="state",
-                      help="end-to-end run: state (privileged sim state, cube_stack, about 9 min) or vital "
+                      help="end-to-end run: state (privileged sim state, cube_stack, about 10 min) or vital "
                            "(pretraining, visuo-tactile ACT, usb_plug, about 21 min); printed when it starts")
     demo.add_argument("--episodes", type=int, default=None, help="demos collected for the end-to-end run "
                       "(default: the recipe's, 40)")

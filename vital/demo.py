@@ -92,8 +92,8 @@ class Recipe:
 
 
 RECIPES = {
-    # Inside the demo's 15 minutes with a policy that works (docs/results/recipe.md, "A demo that
-    # works"): privileged simulation state (the objects' poses from /sim/object_poses, sim-only),
+    # Inside the demo's 15 minutes with a policy that works (docs/results/recipe.md, session 11's
+    # section): privileged simulation state (the objects' poses from /sim/object_poses, sim-only),
     # no cameras to render or encode, the stacking recipe of part 1 of issue 22 on 40 demos.
     "state": Recipe("state", "cube_stack", "state", "random", 40, dict(cameras=(), workers=2),
                     train=("steps=3000", "val_every=1000", "ensemble_k=0.01", "lr_schedule=cosine",
