@@ -17,12 +17,17 @@ def test_wilson_interval_known_values():
 
 def test_summary_of_hand_made_trials():
     stages = lambda *v: dict(zip(("lifted", "at_port", "plugged"), v))  # noqa: E731
-    trials = [Trial(1, True, False, "plugged in", 150, 0.2, milestones=stages(True, True, True)),
-              Trial(2, False, True, "dropped plug (away)", 90, 0.5, milestones=stages(True, False, False)),
-              Trial(3, False, False, "step limit", 300, 0.1, milestones=stages(False, False, False)),
-              Trial(4, True, False, "plugged in", 170, 0.4, milestones=stages(True, True, True))]
+    trials = [Trial(1, True, False, "plugged in", 150, 0.2, milestones=stages(True, True, True),
+                    milestone_steps={"lifted": 40, "at_port": 100, "plugged": 150}),
+              Trial(2, False, True, "dropped plug (away)", 90, 0.5, milestones=stages(True, False, False),
+                    milestone_steps={"lifted": 50}),
+              Trial(3, False, False, "step limit", 300, 0.1, milestones=stages(False, False, False),
+                    milestone_steps={}),
+              Trial(4, True, False, "plugged in", 170, 0.4, milestones=stages(True, True, True),
+                    milestone_steps={"lifted": 60, "at_port": 120, "plugged": 170})]
     summary = summarize(trials)
     assert summary["milestones"] == {"lifted": 3, "at_port": 2, "plugged": 2}
+    assert summary["milestone_mean_step"] == {"lifted": 50.0, "at_port": 110.0, "plugged": 160.0}
     assert summary["success_rate"] == 0.5 and summary["trials"] == 4
     assert summary["failure_reasons"] == {"dropped plug (away)": 1, "step limit": 1}
     assert summary["mean_episode_length"] == 177.5
@@ -49,6 +54,7 @@ def test_seeded_trials_repeat_in_workers(tiny_act):
     assert one["per_trial"] == two["per_trial"]
     assert [t["seed"] for t in one["per_trial"]] == [1000, 1001]
     assert all(t["steps"] == 8 and t["reason"] == "step limit" for t in one["per_trial"])
+    assert all(set(t["milestone_steps"]) == {k for k, v in t["milestones"].items() if v} for t in one["per_trial"])
     assert one["pad"] == "test" and one["noise"] == 0.0025
     assert one["overrides"] == [] and one["deployment"] == {"ensembling": "newest", "ensemble_k": 0.25}
 

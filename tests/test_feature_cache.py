@@ -29,9 +29,10 @@ def _chunk(policy, batch, seed=0):
 @pytest.mark.parametrize("name,extra", [("act", ()), ("diffusion", ()), ("act", ("token_projection=per_position",)),
                                         ("act", ("standardize_features=true",)),
                                         ("diffusion", ("standardize_features=true",)),
-                                        ("act", ("finetune_layer4=true",)), ("diffusion", ("finetune_layer4=true",))],
+                                        ("act", ("finetune_layer4=true",)), ("diffusion", ("finetune_layer4=true",)),
+                                        ("act", ("keypoints=4",)), ("diffusion", ("keypoints=4", "keypoint_layer=3"))],
                          ids=["act", "diffusion", "act-per_position", "act-standardized", "diffusion-standardized",
-                              "act-layer4", "diffusion-layer4"])
+                              "act-layer4", "diffusion-layer4", "act-keypoints", "diffusion-keypoints"])
 @pytest.mark.parametrize("modality", ["visuotactile", "vision", "tactile"])
 def test_cached_features_give_the_full_models_outputs(name, extra, modality, small_bags, episode_cache):
     config = make_config(name, "cpu", modality, overrides=TINY[name] + ["cache_features=true", *extra])
@@ -48,6 +49,9 @@ def test_cached_features_give_the_full_models_outputs(name, extra, modality, sma
     assert ("image_features" in fast) == policy.config.uses_vision and ("tactile_features" in fast) == policy.config.uses_tactile
     if config.finetune_layer4 and config.uses_vision:  # the cache holds layer3's maps of the 32 x 48 images
         assert fast["image_features"].shape[2:] == (256, 2, 3)
+    if config.keypoints and config.uses_vision:  # the keypoint layer's: layer2 (128, 4 x 6) or layer3
+        assert fast["image_features"].shape[2:] == {2: (128, 4, 6), 3: (256, 2, 3)}[config.keypoint_layer]
+        assert all(p.requires_grad for p in policy.keypoint_heads.parameters())
     policy.eval()
     torch.testing.assert_close(_chunk(policy, fast), _chunk(policy, full), rtol=1e-4, atol=1e-5)
 

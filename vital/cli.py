@@ -206,6 +206,10 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         low, high = result["wilson_95"]
         print(f"{args.task}: success {result['success_rate']:.2f} [{low:.2f}, {high:.2f}] over {result['trials']} "
               f"trials, mean length {result['mean_episode_length']:.0f}, strain median {result['strain_median']:.3f} px")
+        reached = ", ".join(f"{stage} {count} (mean step {result['milestone_mean_step'].get(stage, 0):.0f})"
+                            for stage, count in result["milestones"].items() if count)
+        if reached:
+            print(f"reached: {reached}")
         for trial in result["per_trial"]:
             if trial["video"]:
                 print(f"seed {trial['seed']}: {trial['video']}")

@@ -10,8 +10,8 @@ the operator's goal plus Gaussian noise of that std (m) on x, y, z, while the ba
 the operator intended, so the demos show how to recover from the deviations a learnt policy makes.
 ``cameras`` (default: all six) chooses the rendered cameras; none gives physics-only bags (EE,
 gripper, GelSight, goals and object poses), enough for the state modality and about three times
-faster (docs/results/recipe.md). ``workers`` shares the seeds among processes (1.4x with two on
-the 2-core machine, docs/benchmarks.md); the episodes still land in seed order.
+faster (docs/results/recipe.md). ``workers`` shares the seeds among processes; the episodes
+still land in seed order.
 """
 
 from __future__ import annotations

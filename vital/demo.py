@@ -2,9 +2,9 @@
 
 1. the scripted operator through each task: for each a contact sheet PNG (six cameras across, key
    moments down) and an MP4 of the six cameras tiled 2 x 3, plus summary.json with the outcomes;
-2. end to end (``end_to_end``): collect usb_plug demos, VITaL-pretrain the encoders, train one
-   policy (ACT, visuo-tactile, on the pretrained encoders), evaluate it with the paper's protocol
-   and print the recipe and the table: `vital reproduce` on a one-cell grid with the demo's recipe.
+2. end to end (``end_to_end``), one of ``RECIPES``, printed first: collect demos, train one ACT
+   policy and evaluate it with the paper's protocol; "state" (the default) on privileged sim state,
+   "vital" pretraining the encoders and training visuo-tactile ACT (`vital reproduce`, one cell).
 """
 
 from __future__ import annotations

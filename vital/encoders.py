@@ -16,6 +16,7 @@ import torch
 from torch import nn
 
 FEATURE_DIM = 512
+LAYER_CHANNELS = {1: 64, 2: 128, 3: 256, 4: 512}
 
 
 def group_norm(channels: int) -> nn.GroupNorm:
@@ -62,17 +63,21 @@ class ResNet18(nn.Module):
             if isinstance(block, BasicBlock):  # start each residual branch at zero, as torchvision can
                 nn.init.zeros_(block.bn2.weight)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.layer4(self.trunk(x))
-
-    def trunk(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, in_channels, H, W) -> (B, 256, H/16, W/16): every layer before layer4."""
+    def forward(self, x: torch.Tensor, layer: int = 4) -> torch.Tensor:
+        """(B, in_channels, H, W) -> the output of ``layer`` (1-4): (B, LAYER_CHANNELS[layer], H/2^(layer+1), ...);
+        the encoder's maps by default, an earlier stage's for the feature cache and keypoints."""
         if x.device.type == "cpu" and not self._records_graph(x):
             # forward only (inference, or a frozen encoder in training): oneDNN's channels-last kernels are faster
             # on the CPU there (max pooling about 10x), while training is faster in the default layout
             x = x.contiguous(memory_format=torch.channels_last)
         x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
-        return self.layer3(self.layer2(self.layer1(x)))
+        for stage in (self.layer1, self.layer2, self.layer3, self.layer4)[:layer]:
+            x = stage(x)
+        return x
+
+    def trunk(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, in_channels, H, W) -> (B, 256, H/16, W/16): every layer before layer4."""
+        return self(x, 3)
 
     def _records_graph(self, x: torch.Tensor) -> bool:
         return torch.is_grad_enabled() and (x.requires_grad or any(p.requires_grad for p in self.parameters()))

@@ -35,6 +35,7 @@ class Trial:
     strain: float  # mean over steps of the map's mean |tangential strain| (px)
     video: str | None = None  # the trial's MP4, when filmed
     milestones: dict[str, bool] | None = None  # the task's stages reached at any step (`Task.milestones`)
+    milestone_steps: dict[str, int] | None = None  # the step at which each reached stage first held
 
 
 def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float, float]:
@@ -134,7 +135,7 @@ def _rollout(policy, task: str, seed: int, noise: float, pad: str, max_steps: in
     with Lab(LabConfig(cameras=tuple(cfg.cameras), render=cfg.uses_vision, max_steps=max_steps)) as lab:
         obs = lab.reset(task, seed, pad=pad)
         policy.reset()
-        info, reached = {"done": False}, {}
+        info, reached, first = {"done": False}, {}, {}
         with TrialVideo(video, lab, task, seed) if video else contextlib.nullcontext() as film:
             while not info["done"]:
                 if cfg.uses_vision:  # the cameras as recorded: training data and policy_node see JPEG
@@ -145,12 +146,13 @@ def _rollout(policy, task: str, seed: int, noise: float, pad: str, max_steps: in
                 obs, info = lab.step(goal)
                 strains.append(tangential_strain(obs["tactile"]))
                 reached = {k: reached.get(k, False) or v for k, v in lab.milestones().items()}
+                first.update({k: int(info["step"]) for k, v in reached.items() if v and k not in first})
                 if film:
                     film.add(obs, info)
                 if on_step:
                     on_step(lab, goal, info)
     return Trial(seed, bool(info["success"]), bool(info["unrecoverable"]), info["reason"], int(info["step"]),
-                 float(np.mean(strains)), video, reached)
+                 float(np.mean(strains)), video, reached, first)
 
 
 def summarize(trials: list[Trial]) -> dict:
@@ -163,6 +165,10 @@ def summarize(trials: list[Trial]) -> dict:
         "failure_reasons": dict(Counter(t.reason for t in trials if not t.success)),
         "milestones": {k: sum(bool((t.milestones or {}).get(k)) for t in trials)
                        for k in dict.fromkeys(k for t in trials for k in t.milestones or {})},
+        # where the time goes: the mean first step of each stage over the trials that reached it
+        "milestone_mean_step": {k: float(np.mean(steps)) for k in dict.fromkeys(
+            k for t in trials for k in t.milestone_steps or {})
+            if (steps := [t.milestone_steps[k] for t in trials if k in (t.milestone_steps or {})])},
         "mean_episode_length": float(np.mean([t.steps for t in trials])) if n else 0.0,
         "strain_median": float(np.median([t.strain for t in trials])) if n else 0.0,
         "per_trial": [asdict(t) for t in trials],

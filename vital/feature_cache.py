@@ -8,7 +8,8 @@ the same frames again and again: on a CPU that is most of the step. Here each fr
 computed once, with the policy's own encoders and normalisation, stored as float32 .npy files and
 memory-mapped, under a key of the episode's cache entry, its trimmed span and the encoders' weights;
 the policy reads them as it would read its encoders' outputs (`Policy.image_features`). With
-`finetune_layer4` the vision maps stored are layer3's, and the policy runs its training layer4 on them. Inference
+`finetune_layer4` the vision maps stored are layer3's, and the policy runs its training layer4 on them;
+with `keypoints`, those of `keypoint_layer`, which its keypoint heads read. Inference
 runs the encoders on the live images, so a trained policy deploys as any other.
 """
 
@@ -36,7 +37,8 @@ def encoder_digest(policy) -> str:
     digest.update(json.dumps({"version": CACHE_VERSION, "cameras": list(cfg.cameras) if cfg.uses_vision else [],
                               "image_size": list(cfg.image_size), "tactile_size": list(cfg.tactile_size),
                               "tactile": cfg.uses_tactile,
-                              **({"layer3": True} if cfg.finetune_layer4 else {})}).encode())
+                              **({"layer3": True} if cfg.finetune_layer4 else {}),
+                              **({"layer": cfg.keypoint_layer} if cfg.keypoints and cfg.uses_vision else {})}).encode())
     modules = [*policy.vision_encoders(), getattr(policy, "tactile_encoder", None), policy.norm]
     for module in modules:
         if module is None:
@@ -61,7 +63,7 @@ def encode_episode(policy, episode: Episode, batch_size: int = 32) -> dict[str, 
         if cfg.uses_vision:
             images = torch.from_numpy(np.array(episode.images[frames]))
             batch["images"] = images.float().div_(255.0).permute(0, 1, 4, 2, 3).to(device)
-            out.setdefault("image_features", []).append(policy.encode_images(batch, trunk=cfg.finetune_layer4).float().cpu().numpy())
+            out.setdefault("image_features", []).append(policy.encode_images(batch, cfg.vision_cache_layer).float().cpu().numpy())
         if cfg.uses_tactile:
             tactile = torch.from_numpy(np.array(episode.tactile[frames])).float().permute(0, 3, 1, 2)
             batch["tactile"] = tactile.to(device)

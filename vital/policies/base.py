@@ -21,7 +21,9 @@ from torch import nn
 
 from ..dataset import fit
 from ..features import CAMERA_NAMES
+from ..encoders import LAYER_CHANNELS
 from .augment import random_shift
+from .keypoints import KeypointHead
 from .chunking import ChunkQueue
 
 PAPER_MODALITIES = ("vision", "visuotactile", "tactile")
@@ -57,6 +59,13 @@ class PolicyConfig:
             cached maps alike, so deployment sees what training saw. Post-ReLU maps are
             non-negative with scales that differ by orders of magnitude between channels: under
             Adam a first-layer weight moves its output in proportion to its input's scale.
+        keypoints: K > 0 reads each camera as K learned keypoints instead of its layer4 map: a
+            spatial softmax over the vision encoders' ``keypoint_layer`` maps (`vital.policies.keypoints`,
+            one head per camera, trained at lr), where the policy locates objects by numbers that move
+            with them; with cache_features the cache holds those maps. Vision modalities only
+            (ignored by the others); not with finetune_layer4 or standardize_features.
+        keypoint_layer: the encoder stage the keypoints read (2: 128 channels at 1/8 of the image,
+            6 x 8 cells at 48 x 64; 3: 256 at 1/16).
         steps, batch_size, lr, lr_backbone, weight_decay: optimisation.
         lr_schedule: "constant" or "cosine" (decay to 0 at ``steps``), after ``warmup_steps`` of
             linear warm-up.
@@ -95,6 +104,8 @@ class PolicyConfig:
     cache_features: bool = False
     finetune_layer4: bool = False
     standardize_features: bool = False
+    keypoints: int = 0
+    keypoint_layer: int = 2
     steps: int = 20000
     batch_size: int = 8
     lr: float = 1e-4
@@ -145,6 +156,12 @@ class PolicyConfig:
         if self.standardize_features and not self.cache_features:
             raise ValueError(f"{type(self).__name__}: standardize_features needs cache_features (fixed encoders whose "
                              "features have fixed statistics)")
+        if self.keypoints < 0 or self.keypoint_layer not in (1, 2, 3, 4):
+            raise ValueError(f"{type(self).__name__}: keypoints must be >= 0 and keypoint_layer one of 1-4, got "
+                             f"{self.keypoints} and {self.keypoint_layer}")
+        if self.keypoints and (self.finetune_layer4 or self.standardize_features):
+            raise ValueError(f"{type(self).__name__}: keypoints read the vision maps through their own heads; "
+                             "not with finetune_layer4 or standardize_features")
         for name in ("lr", "lr_backbone"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{type(self).__name__}.{name} must be positive, got {getattr(self, name)!r}")
@@ -152,6 +169,13 @@ class PolicyConfig:
     @property
     def uses_vision(self) -> bool:
         return self.modality in ("vision", "visuotactile")
+
+    @property
+    def vision_cache_layer(self) -> int:
+        """The vision encoders' stage whose maps the feature cache holds (`vital.feature_cache`)."""
+        if self.keypoints:
+            return self.keypoint_layer
+        return 3 if self.finetune_layer4 else 4
 
     @property
     def uses_tactile(self) -> bool:
@@ -209,6 +233,9 @@ class Policy(nn.Module):
         self.config = config
         self.stats = stats
         self.norm = Normalisation(stats)
+        if config.keypoints and config.uses_vision:
+            self.keypoint_heads = nn.ModuleList([KeypointHead(LAYER_CHANNELS[config.keypoint_layer], config.keypoints)
+                                                 for _ in config.cameras])
 
     @property
     def device(self) -> torch.device:
@@ -261,21 +288,23 @@ class Policy(nn.Module):
     def image_features(self, batch: dict) -> torch.Tensor:
         """(B, cameras, 512, h, w): the vision encoders' maps of ``batch["images"]`` (randomly shifted in
         training mode with ``random_shift``), or the cached ones the batch carries as ``image_features``
-        (`vital.feature_cache`)."""
-        if "image_features" in batch:
-            maps = batch["image_features"]
-            if self.config.finetune_layer4:  # cached layer3 maps
-                maps = self._per_camera(lambda encoder, x: encoder.layer4(x), maps)
-            return self.norm.features("image_features", maps)
-        return self.norm.features("image_features", self.encode_images(batch))
+        (`vital.feature_cache`); with ``keypoints`` each camera's keypoints instead, (B, cameras, K, 2)."""
+        cfg = self.config
+        maps = batch["image_features"] if "image_features" in batch else self.encode_images(batch, cfg.vision_cache_layer)
+        if cfg.keypoints:
+            return torch.stack([head(maps[:, c]) for c, head in enumerate(self.keypoint_heads)], dim=1)
+        if cfg.finetune_layer4:  # layer3 maps, cached or live, through the training layer4
+            maps = self._per_camera(lambda encoder, x: encoder.layer4(x), maps)
+        return self.norm.features("image_features", maps)
 
-    def encode_images(self, batch: dict, trunk: bool = False) -> torch.Tensor:
-        """(B, cameras, 512, h, w): the vision encoders' own maps of ``batch["images"]`` (what the feature
-        cache stores); with ``trunk`` their layer3 maps, (B, cameras, 256, 2h, 2w)."""
+    def encode_images(self, batch: dict, layer: int = 4) -> torch.Tensor:
+        """(B, cameras, 512, h, w): the vision encoders' own maps of ``batch["images"]``; those of an earlier
+        ``layer`` (what the feature cache stores, `PolicyConfig.vision_cache_layer`): layer3's (B, cameras,
+        256, 2h, 2w), layer2's (B, cameras, 128, 4h, 4w)."""
         images = self.norm.images(batch["images"])  # (B, C, 3, H, W)
         if self.training and self.config.random_shift:
             images = random_shift(images.flatten(0, 1), self.config.random_shift).unflatten(0, images.shape[:2])
-        return self._per_camera(lambda encoder, x: encoder.trunk(x) if trunk else encoder(x), images)
+        return self._per_camera(lambda encoder, x: encoder(x, layer), images)
 
     def _per_camera(self, run, x: torch.Tensor) -> torch.Tensor:
         """``run(encoder, (B, ...))`` on each camera's slice of ``x`` (B, cameras, ...) with its encoder."""

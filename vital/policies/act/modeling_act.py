@@ -1,7 +1,7 @@
 """ACT: a CVAE over action chunks with a transformer encoder-decoder.
 
 Tokens: [latent z, state, image tokens of every camera (shared ResNet-18, layer4 + 1x1 conv, 2-D
-sine positions), tactile tokens (the tactile ResNet-18, likewise); the state modality has one token
+sine positions; or one token per camera from its learned keypoints, ``keypoints``), tactile tokens (the tactile ResNet-18, likewise); the state modality has one token
 per object pose instead]. The encoder mixes them, the decoder's ``horizon`` learned queries attend
 to them and the last decoder layer's output gives the chunk. Actions are relative: goal_xyz[t + i] - ee_xyz[t],
 with the absolute gripper width (or world-frame goals, ``relative_actions=False``).
@@ -224,8 +224,11 @@ class ACTPolicy(Policy):
         if config.uses_vision:
             cells = math.prod(feature_map_size(*config.image_size))
             self.vision_encoder = ResNet18()
-            self.image_proj = PositionwiseLinear(len(config.cameras) * cells, FEATURE_DIM, d) if per_position \
-                else nn.Conv2d(FEATURE_DIM, d, 1)
+            if config.keypoints:  # one token per camera from its keypoints, each camera its own map
+                self.image_proj = PositionwiseLinear(len(config.cameras), 2 * config.keypoints, d)
+            else:
+                self.image_proj = PositionwiseLinear(len(config.cameras) * cells, FEATURE_DIM, d) if per_position \
+                    else nn.Conv2d(FEATURE_DIM, d, 1)
             self.camera_embed = nn.Embedding(len(config.cameras), d)
             self.register_buffer("image_positions", sine_positions_2d(*feature_map_size(*config.image_size), d),
                                  persistent=False)
@@ -275,7 +278,9 @@ class ACTPolicy(Policy):
 
     def _observation_tokens(self, batch: dict) -> list[torch.Tensor]:
         tokens = []
-        if self.config.uses_vision:
+        if self.config.uses_vision and self.config.keypoints:
+            tokens.append(self.image_proj(self.image_features(batch).flatten(2)) + self.camera_embed.weight)
+        elif self.config.uses_vision:
             feats = self._feature_tokens(self.image_features(batch), self.image_proj, self.image_positions)
             tokens.append((feats + self.camera_embed.weight[None, :, None, :]).flatten(1, 2))
         if self.config.uses_tactile:

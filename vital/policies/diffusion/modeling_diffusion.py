@@ -135,7 +135,7 @@ class DiffusionPolicy(Policy):
             self.camera_encoders = nn.ModuleList([first] + [ResNet18() for _ in config.cameras[1:]])
             for encoder in self.camera_encoders[1:]:  # identically initialised
                 encoder.load_state_dict(first.state_dict())
-            cond_dim += FEATURE_DIM * len(config.cameras)
+            cond_dim += (2 * config.keypoints if config.keypoints else FEATURE_DIM) * len(config.cameras)
         if config.uses_tactile:
             self.tactile_encoder = ResNet18()
             cond_dim += FEATURE_DIM
@@ -150,7 +150,9 @@ class DiffusionPolicy(Policy):
 
     def _condition(self, batch: dict) -> torch.Tensor:
         parts = [self.state_inputs(batch)]
-        if self.config.uses_vision:  # each camera's map, average-pooled
+        if self.config.uses_vision and self.config.keypoints:  # each camera's keypoints
+            parts += list(self.image_features(batch).flatten(2).unbind(1))
+        elif self.config.uses_vision:  # each camera's map, average-pooled
             parts += list(self.image_features(batch).mean(dim=(-2, -1)).unbind(1))
         if self.config.uses_tactile:
             parts.append(self.tactile_features(batch).mean(dim=(-2, -1)))
