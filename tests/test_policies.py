@@ -64,17 +64,23 @@ def test_shapes_and_one_training_step(name, modality, episodes):
     assert chunk.shape == (3, config.horizon, 4) and torch.isfinite(chunk).all()
 
 
+def relative_action_case(name, relative, episodes):
+    """A policy with or without relative_actions, a batch of two windows, the statistics its action
+    encoding uses, and what it encodes (the goals, relative to the window's EE when ``relative``)."""
+    torch.manual_seed(0)
+    policy, config = build(name, "visuotactile", episodes, [f"relative_actions={relative}"])
+    batch = windows(episodes, [(0, 0), (1, 30)], config)
+    encoded = batch["action"].clone()
+    if relative:
+        encoded[..., :3] -= batch["state"][:, None, :3]
+    return policy, config, batch, policy.stats["relative" if relative else "goal"], encoded
+
+
 @pytest.mark.parametrize("relative", [True, False])
 def test_act_predicts_goals_relative_to_the_ee_or_in_the_world_frame(relative, episodes):
-    torch.manual_seed(0)
-    policy, config = build("act", "visuotactile", episodes, [f"relative_actions={relative}"])
-    batch = windows(episodes, [(0, 0), (1, 30)], config)
-    stats = policy.stats["relative" if relative else "goal"]
+    policy, config, batch, stats, encoded = relative_action_case("act", relative, episodes)
     mean, std = torch.tensor(stats["mean"]), torch.tensor(stats["std"])
-    expected = batch["action"].clone()
-    if relative:
-        expected[..., :3] -= batch["state"][:, None, :3]
-    torch.testing.assert_close(policy._target_actions(batch), (expected - mean) / std)
+    torch.testing.assert_close(policy._target_actions(batch), (encoded - mean) / std)
     with torch.no_grad():  # a head that predicts 0.5 (normalised) whatever it reads
         policy.action_head.weight.zero_()
         policy.action_head.bias.fill_(0.5)
@@ -83,6 +89,23 @@ def test_act_predicts_goals_relative_to_the_ee_or_in_the_world_frame(relative, e
     if relative:
         goal[..., :3] += batch["state"][:, None, :3]
     torch.testing.assert_close(policy.predict_chunk(batch), goal)
+
+
+@pytest.mark.parametrize("relative", [True, False])
+def test_diffusion_denoises_goals_relative_to_the_ee_or_in_the_world_frame(relative, episodes):
+    """DP's action encoding: [-1, 1] over the relative chunks' min / max (goal xyz - the
+    observation's EE xyz) or over the world-frame goals', and back to world-frame goals."""
+    policy, config, batch, stats, encoded = relative_action_case("diffusion", relative, episodes)
+    low, high = torch.tensor(stats["min"]), torch.tensor(stats["max"])
+    unit = policy._to_unit(batch["action"], batch["state"])
+    torch.testing.assert_close(unit, 2 * (encoded - low) / (high - low).clamp_min(1e-6) - 1)
+    assert unit.abs().max() <= 1 + 1e-5  # training chunks fill the range, never leave it
+    torch.testing.assert_close(policy._from_unit(unit, batch["state"]), batch["action"])
+    # a sample of zeros is the range's centre, placed at the EE when relative
+    centre = ((low + high) / 2).expand(2, config.horizon, 4).clone()
+    if relative:
+        centre[..., :3] += batch["state"][:, None, :3]
+    torch.testing.assert_close(policy._from_unit(torch.zeros_like(unit), batch["state"]), centre)
 
 
 @pytest.mark.parametrize("modality", ["visuotactile", "vision"])

@@ -50,8 +50,8 @@ def make_config(policy: str, profile: str, modality: str, encoders: str | None =
 
 
 def policy_stats(episodes: list[Episode], horizon: int, seed: int = 0) -> dict:
-    """Dataset statistics plus what the policies' action encodings need: goal min / max (DP) and
-    mean / std of goal chunks relative to the current EE position (ACT)."""
+    """Dataset statistics plus what the policies' action encodings need: goal min / max (DP's world
+    frame) and mean / std (ACT) and min / max (DP) of goal chunks relative to the current EE position."""
     stats = normalisation_stats(episodes, seed=seed)
     goals = np.concatenate([e.goal for e in episodes])
     stats["goal"].update(min=goals.min(axis=0).tolist(), max=goals.max(axis=0).tolist())
@@ -63,7 +63,8 @@ def policy_stats(episodes: list[Episode], horizon: int, seed: int = 0) -> dict:
             relative.append(rel)
     relative = np.concatenate(relative)
     stats["relative"] = {"mean": relative.mean(axis=0).tolist(),
-                         "std": np.maximum(relative.std(axis=0), 1e-3).tolist()}
+                         "std": np.maximum(relative.std(axis=0), 1e-3).tolist(),
+                         "min": relative.min(axis=0).tolist(), "max": relative.max(axis=0).tolist()}
     if "objects" in stats:  # the objects' positions relative to the EE (`Policy.object_inputs`)
         stats["objects_relative"] = channel_stats(
             [(e.objects[..., :3] - e.state[:, None, :3]).reshape(len(e), -1) for e in episodes])

@@ -23,6 +23,12 @@ class DiffusionConfig(PolicyConfig):
             training steps, squaredcos_cap_v2, clipped samples, epsilon prediction; 10 denoising
             steps at inference with DDPM or DDIM.
         lr_schedule, warmup_steps: cosine after 500 warm-up steps (Diffusion Policy's).
+        relative_actions: denoise goal chunks relative to the current EE position (goal xyz - EE
+            xyz, min-max normalised over the training chunks; the gripper width stays absolute), as
+            this stack's ACT does; False (Diffusion Policy's): goals in the world frame. Relative,
+            a target the condition carries as a relative position (state modality: the objects'
+            positions - the EE's) becomes the action itself, and the normalised range is a chunk's
+            reach rather than the whole workspace.
 
     ``n_action_steps``, ``inference_steps`` and ``sampler`` shape how a trained policy acts, not
     what it learnt: they may change on a checkpoint (`DEPLOYMENT_FIELDS`).
@@ -41,6 +47,7 @@ class DiffusionConfig(PolicyConfig):
     beta_schedule: str = "squaredcos_cap_v2"
     clip_sample: bool = True
     sampler: str = "ddpm"
+    relative_actions: bool = False
     lr_schedule: str = "cosine"
     warmup_steps: int = 500
     lr: float = 1e-4

@@ -4,8 +4,9 @@
 Each camera has its own ResNet-18 (identically initialised: from the pretrained vision encoder
 when given), the GelSight its own; features are globally average-pooled to 512 each and, with the
 normalised state, form the global condition of every FiLM layer (out = scale * x + bias). Actions
-are absolute goals, min-max normalised to [-1, 1]; observation horizon 1, prediction horizon 20, the
-first 8 executed before re-planning.
+are absolute goals (or, with ``relative_actions``, goals relative to the current EE position), min-max
+normalised to [-1, 1]; observation horizon 1, prediction horizon 20, the first 8 executed before
+re-planning.
 """
 
 from __future__ import annotations
@@ -160,16 +161,28 @@ class DiffusionPolicy(Policy):
             parts.append(self.object_inputs(batch).flatten(1))
         return torch.cat(parts, dim=-1)
 
-    def _to_unit(self, goal: torch.Tensor) -> torch.Tensor:
-        low, high = self.norm.goal_min, self.norm.goal_max
+    def _bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.config.relative_actions:
+            return self.norm.relative_min, self.norm.relative_max
+        return self.norm.goal_min, self.norm.goal_max
+
+    def _to_unit(self, goal: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """Goal chunk (B, T, 4) -> what the UNet denoises, in [-1, 1]."""
+        if self.config.relative_actions:
+            goal = goal.clone()
+            goal[..., :3] -= state[:, None, :3]
+        low, high = self._bounds()
         return 2 * (goal - low) / (high - low).clamp_min(1e-6) - 1
 
-    def _from_unit(self, x: torch.Tensor) -> torch.Tensor:
-        low, high = self.norm.goal_min, self.norm.goal_max
-        return (x + 1) / 2 * (high - low).clamp_min(1e-6) + low
+    def _from_unit(self, x: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        low, high = self._bounds()
+        goal = (x + 1) / 2 * (high - low).clamp_min(1e-6) + low
+        if self.config.relative_actions:
+            goal[..., :3] += state[:, None, :3]
+        return goal
 
     def forward(self, batch: dict):
-        actions = self._to_unit(batch["action"])
+        actions = self._to_unit(batch["action"], batch["state"])
         noise = torch.randn_like(actions)
         steps = torch.randint(0, self.config.train_timesteps, (len(actions),), device=actions.device)
         noisy = self.train_scheduler.add_noise(actions, noise, steps)
@@ -188,7 +201,7 @@ class DiffusionPolicy(Policy):
         for t in self.sampler.timesteps:
             eps = self.unet.denoise(x, t.to(x.device).expand(len(x)), films)
             x = self.sampler.step(eps, t, x, generator=generator).prev_sample
-        return self._from_unit(x)
+        return self._from_unit(x, batch["state"])
 
     def reset(self) -> None:
         self.chunks.reset()
