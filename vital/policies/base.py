@@ -220,6 +220,21 @@ class Normalisation(nn.Module):
         return (x - self.objects_relative_mean) / self.objects_relative_std
 
 
+def to_ee_frame(goal: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+    """Goal chunks (B, T, 4) -> the same relative to each observation's EE position (goal xyz - EE
+    xyz; the gripper width as it is): the policies' ``relative_actions`` encoding."""
+    goal = goal.clone()
+    goal[..., :3] -= state[:, None, :3]
+    return goal
+
+
+def from_ee_frame(relative: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+    """The inverse of `to_ee_frame`: world-frame goal chunks."""
+    goal = relative.clone()
+    goal[..., :3] += state[:, None, :3]
+    return goal
+
+
 class Policy(nn.Module):
     """Base class. Subclasses set ``name`` and implement ``forward`` and ``predict_chunk``;
     ``select_action`` turns chunks into one goal per step (ensembling or a queue)."""

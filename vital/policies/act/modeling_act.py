@@ -20,7 +20,7 @@ from torch import nn
 
 from ...encoders import FEATURE_DIM, ResNet18
 from ...features import ACTION_DIM, STATE_DIM
-from ..base import Policy
+from ..base import Policy, from_ee_frame, to_ee_frame
 from ..chunking import ChunkQueue
 from .configuration_act import ACTConfig
 
@@ -295,9 +295,7 @@ class ACTPolicy(Policy):
         goals themselves without relative_actions."""
         if not self.config.relative_actions:
             return (batch["action"] - self.norm.goal_mean) / self.norm.goal_std
-        action = batch["action"].clone()
-        action[..., :3] -= batch["state"][:, None, :3]
-        return (action - self.norm.relative_mean) / self.norm.relative_std
+        return (to_ee_frame(batch["action"], batch["state"]) - self.norm.relative_mean) / self.norm.relative_std
 
     def _decode(self, batch: dict, latent: torch.Tensor) -> torch.Tensor:
         state = self.state_inputs(batch)
@@ -344,9 +342,7 @@ class ACTPolicy(Policy):
         predicted = self._decode(batch, latent)
         if not self.config.relative_actions:
             return predicted * self.norm.goal_std + self.norm.goal_mean
-        goal = predicted * self.norm.relative_std + self.norm.relative_mean
-        goal[..., :3] += state[:, None, :3]
-        return goal
+        return from_ee_frame(predicted * self.norm.relative_std + self.norm.relative_mean, state)
 
     def reset(self) -> None:
         self.ensembler.reset()

@@ -21,7 +21,7 @@ from torch import nn
 
 from ...encoders import FEATURE_DIM, ResNet18
 from ...features import ACTION_DIM, STATE_DIM
-from ..base import Policy
+from ..base import Policy, from_ee_frame, to_ee_frame
 from ..chunking import ChunkQueue
 from .configuration_diffusion import DiffusionConfig
 
@@ -169,17 +169,14 @@ class DiffusionPolicy(Policy):
     def _to_unit(self, goal: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         """Goal chunk (B, T, 4) -> what the UNet denoises, in [-1, 1]."""
         if self.config.relative_actions:
-            goal = goal.clone()
-            goal[..., :3] -= state[:, None, :3]
+            goal = to_ee_frame(goal, state)
         low, high = self._bounds()
         return 2 * (goal - low) / (high - low).clamp_min(1e-6) - 1
 
     def _from_unit(self, x: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         low, high = self._bounds()
         goal = (x + 1) / 2 * (high - low).clamp_min(1e-6) + low
-        if self.config.relative_actions:
-            goal[..., :3] += state[:, None, :3]
-        return goal
+        return from_ee_frame(goal, state) if self.config.relative_actions else goal
 
     def forward(self, batch: dict):
         actions = self._to_unit(batch["action"], batch["state"])
