@@ -8,7 +8,8 @@ import pytest
 from sim_bridge import TASKS, Lab, LabConfig
 from sim_bridge.operators import UsbPlugOperator, make_operator, run_episode
 from sim_bridge.tasks import usb_plug as usb
-from sim_bridge.tasks.base import free_joint_qpos
+from sim_bridge.tasks.base import free_joint_qpos, upright_tilt
+from sim_bridge.tasks.stacking import CubeStack, RectStack
 
 
 @pytest.fixture(scope="module")
@@ -151,12 +152,12 @@ def test_insertion_needs_feedback_about_the_slip(lab, dx):
 
 # --- stacking --------------------------------------------------------------------------------
 
-def stack_state(lab, task, offset_xy):
+def stack_state(lab, task, offset_xy, quat=(1.0, 0.0, 0.0, 0.0)):
     lab.reset(task, seed=0)
     park_arm_high(lab)
     bottom = lab.data.xpos[lab.task.bottom].copy()
     top_z = bottom[2] + lab.task.bottom_half[2] + lab.task.top_half[2] + 0.0005
-    place(lab, "top", [bottom[0] + offset_xy[0], bottom[1] + offset_xy[1], top_z])
+    place(lab, "top", [bottom[0] + offset_xy[0], bottom[1] + offset_xy[1], top_z], quat)
     settle(lab, 1.0)
     return lab.task.judge(lab.data)
 
@@ -177,6 +178,35 @@ def test_rect_released_off_the_edge_falls_and_is_not_success(lab):
 
 def test_cube_released_off_centre_beyond_support_is_not_success(lab):
     assert not stack_state(lab, "cube_stack", (0.022, 0.0)).success
+
+
+QUARTER_TURN_X = (np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0, 0.0)
+HALF_TURN_X = (0.0, 1.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("quat", [QUARTER_TURN_X, HALF_TURN_X, (np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0)])
+def test_cube_stacked_on_another_face_is_success(lab, quat):
+    # a cube that rolled in the grasp and rests on its side is stacked as well as one that did not
+    assert stack_state(lab, "cube_stack", (0.0, 0.0), quat).success
+
+
+def test_rect_stacked_upside_down_is_success(lab):
+    assert stack_state(lab, "rect_stack", (0.0, 0.0), HALF_TURN_X).success
+
+
+def test_upright_tilt_is_the_lean_from_the_nearest_allowed_axis():
+    def rotation_x(degrees):
+        c, s = np.cos(np.deg2rad(degrees)), np.sin(np.deg2rad(degrees))
+        return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+
+    for degrees in (0, 7, 30, 45, 90, 120, 180):
+        from_z = min(degrees, 180 - degrees)            # z axis, either way up
+        from_any = min(from_z, abs(90 - degrees))       # or the y axis, which a turn about x raises
+        assert np.rad2deg(upright_tilt(rotation_x(degrees), (2,))) == pytest.approx(from_z, abs=1e-6)
+        assert np.rad2deg(upright_tilt(rotation_x(degrees), (0, 1, 2))) == pytest.approx(from_any, abs=1e-6)
+    # the standing rectangle lying on its side leans 90 degrees: not upright
+    assert np.rad2deg(upright_tilt(rotation_x(90), RectStack.upright_axes)) == pytest.approx(90)
+    assert CubeStack.upright_axes == (0, 1, 2)
 
 
 def test_toppled_lower_block_is_unrecoverable(lab):

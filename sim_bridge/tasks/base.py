@@ -100,5 +100,12 @@ def tilt(xmat: np.ndarray) -> float:
     return float(np.arccos(np.clip(xmat.reshape(3, 3)[2, 2], -1.0, 1.0)))
 
 
+def upright_tilt(xmat: np.ndarray, axes: tuple[int, ...]) -> float:
+    """Angle (rad) between world up and the nearest of a body's ``axes`` (0, 1, 2: its x, y, z),
+    either way up: how far a block that is symmetric about those axes leans from standing."""
+    up = np.abs(xmat.reshape(3, 3)[2, list(axes)])  # each axis' world-z component
+    return float(np.arccos(np.clip(up.max(), 0.0, 1.0)))
+
+
 def pose(data: mujoco.MjData, body_id: int) -> np.ndarray:
     return np.concatenate([data.xpos[body_id], data.xquat[body_id]])

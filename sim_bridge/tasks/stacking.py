@@ -6,6 +6,9 @@ long edge, so both are thin and the lower one topples if bumped (unrecoverable).
 
 The gripper keeps a fixed yaw (actions are positions only), so blocks start square to it with a few
 degrees of yaw noise; their positions are drawn from two disjoint regions.
+Success: the top block rests on the lower one's top face, its centre over the lower one's footprint,
+standing within 10 degrees (a cube on any of its faces, the rectangle on either end), released and
+still.
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ import mujoco
 import numpy as np
 
 from ..scene import box
-from .base import Outcome, Task, free_joint_qpos, free_joint_qvel, pose, tilt, yaw_quat
+from .base import Outcome, Task, free_joint_qpos, free_joint_qvel, pose, tilt, upright_tilt, yaw_quat
 
 WOOD = dict(friction="0.9 0.01 0.001", density=600)
 
@@ -29,6 +32,9 @@ class StackTask(Task):
     top_region = (np.array([0.40, 0.06]), np.array([0.54, 0.16]))      # xy low, high
     bottom_region = (np.array([0.48, -0.16]), np.array([0.60, -0.06]))
     max_yaw = np.deg2rad(5)
+    #: body axes of the top block any of which vertical, either way up, counts as upright: the
+    #: standing rectangle may land on either end, a cube on any face
+    upright_axes: tuple[int, ...] = (2,)
     #: the lower block tilted past this has toppled
     topple_tilt = np.deg2rad(30)
     record_after_success = 10  # 1 s: the hand opens and lifts clear (the operator's retreat)
@@ -69,7 +75,7 @@ class StackTask(Task):
         local = data.xmat[self.bottom].reshape(3, 3).T @ (top - bottom)
         on_top = abs(local[2] - (self.bottom_half[2] + self.top_half[2])) < 0.004
         over = abs(local[0]) <= self.bottom_half[0] and abs(local[1]) <= self.bottom_half[1]
-        upright = tilt(data.xmat[self.top]) < np.deg2rad(10)
+        upright = upright_tilt(data.xmat[self.top], self.upright_axes) < np.deg2rad(10)
         released = not self.touched_by_fingers(data, self.top)
         still = np.linalg.norm(data.qvel[self.qvel["top"]][:3]) < 0.02
         if on_top and over and upright and released and still:
@@ -106,3 +112,4 @@ class CubeStack(StackTask):
     top_rgba = (0.8, 0.15, 0.12, 1)                 # red onto green, as in the paper
     bottom_rgba = (0.15, 0.65, 0.2, 1)
     topple_tilt = np.inf                            # a cube on its side is still a cube
+    upright_axes = (0, 1, 2)                        # and stacked on any face

@@ -64,8 +64,9 @@ class PolicyConfig:
             one head per camera, trained at lr), where the policy locates objects by numbers that move
             with them; with cache_features the cache holds those maps. Vision modalities only
             (ignored by the others); not with finetune_layer4 or standardize_features.
-        keypoint_layer: the encoder stage the keypoints read (2: 128 channels at 1/8 of the image,
-            6 x 8 cells at 48 x 64; 3: 256 at 1/16).
+        keypoint_layer: the encoder stage the keypoints read (1: 64 channels at 1/4 of the image,
+            12 x 16 cells at 48 x 64, what cube_stack's grasp needs (docs/results/recipe.md,
+            session 14); 2: 128 at 1/8, 6 x 8 cells; 3: 256 at 1/16).
         steps, batch_size, lr, lr_backbone, weight_decay: optimisation.
         lr_schedule: "constant" or "cosine" (decay to 0 at ``steps``), after ``warmup_steps`` of
             linear warm-up.
