@@ -108,6 +108,28 @@ def test_diffusion_denoises_goals_relative_to_the_ee_or_in_the_world_frame(relat
     torch.testing.assert_close(policy._from_unit(torch.zeros_like(unit), batch["state"]), centre)
 
 
+def test_a_seeded_episode_of_diffusion_policy_replays(episodes):
+    """reset(seed) seeds DP's denoising noise: the same seed gives the same goals whatever torch's
+    global generator did in between (a trial replays from its seed), another seed other goals."""
+    torch.manual_seed(0)
+    policy, config = build("diffusion", "visuotactile", episodes)
+    policy.eval()
+    rng = np.random.default_rng(0)
+    obs = {"images": {c: rng.integers(0, 255, (48, 64, 3), np.uint8) for c in config.cameras},
+           "tactile": rng.normal(0, 1, (240, 320, 3)).astype(np.float32), "ee_pos": np.array([0.5, 0, 0.2]),
+           "gripper_width": 0.02}
+
+    def episode(seed, scramble):
+        torch.manual_seed(scramble)  # whatever ran before this episode
+        policy.reset(seed)
+        return np.stack([policy.select_action(obs) for _ in range(2 * config.n_action_steps)])
+
+    first = episode(7, scramble=1)
+    np.testing.assert_array_equal(episode(7, scramble=2), first)
+    assert not np.allclose(episode(8, scramble=1), first)
+    assert not np.allclose(episode(None, scramble=1), episode(None, scramble=2))  # unseeded: the global noise
+
+
 @pytest.mark.parametrize("modality", ["visuotactile", "vision"])
 def test_per_position_token_projection_reads_each_cell_with_its_own_map(modality, episodes):
     torch.manual_seed(0)

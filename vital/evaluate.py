@@ -134,7 +134,7 @@ def _rollout(policy, task: str, seed: int, noise: float, pad: str, max_steps: in
     strains = []
     with Lab(LabConfig(cameras=tuple(cfg.cameras), render=cfg.uses_vision, max_steps=max_steps)) as lab:
         obs = lab.reset(task, seed, pad=pad)
-        policy.reset()
+        policy.reset(seed)  # the policy's sampling noise too (DP), so a trial replays from its seed
         info, reached, first = {"done": False}, {}, {}
         with TrialVideo(video, lab, task, seed) if video else contextlib.nullcontext() as film:
             while not info["done"]:

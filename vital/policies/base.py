@@ -1,7 +1,8 @@
 """What every policy shares: its configuration base, the observation encoders' inputs, normalisation
 buffers, and the `Policy` interface that the trainer, the evaluator and policy_node call.
 
-    policy.reset()                       # new episode: clears ensembling / queued actions
+    policy.reset(seed)                   # new episode: clears ensembling / queued actions; a seed
+                                         # fixes the policy's own sampling noise (DP) so it replays
     goal = policy.select_action(obs)     # obs: raw arrays of one step -> goal (4,) numpy
     chunk = policy.predict_chunk(batch)  # (B, horizon, 4) goals, unnormalised
     loss, info = policy(batch)           # training loss on a batch from vital.train
@@ -65,7 +66,7 @@ class PolicyConfig:
             with them; with cache_features the cache holds those maps. Vision modalities only
             (ignored by the others); not with finetune_layer4 or standardize_features.
         keypoint_layer: the encoder stage the keypoints read (1: 64 channels at 1/4 of the image,
-            12 x 16 cells at 48 x 64, what cube_stack's grasp needs (docs/results/recipe.md,
+            12 x 16 cells at 48 x 64, the best measured for cube_stack's grasp (docs/results/recipe.md,
             session 14); 2: 128 at 1/8, 6 x 8 cells; 3: 256 at 1/16).
         steps, batch_size, lr, lr_backbone, weight_decay: optimisation.
         lr_schedule: "constant" or "cosine" (decay to 0 at ``steps``), after ``warmup_steps`` of
@@ -243,6 +244,7 @@ class Policy(nn.Module):
     name = ""
     config_class = PolicyConfig
     chunks: ChunkQueue | None = None  # set by policies that execute queued chunks (DP; ACT without ensembling)
+    sampling_generator: torch.Generator | None = None  # set by reset(seed)
 
     def __init__(self, config: PolicyConfig, stats: dict) -> None:
         super().__init__()
@@ -258,8 +260,11 @@ class Policy(nn.Module):
         """Where the policy's weights are (its normalisation buffers always exist)."""
         return self.norm.state_mean.device
 
-    def reset(self) -> None:
-        raise NotImplementedError
+    def reset(self, seed: int | None = None) -> None:
+        """A new episode: clear what carries over from the last one. ``seed`` seeds the generator of
+        the policy's own sampling noise (`sampling_generator`: Diffusion Policy's denoising), so a
+        seeded episode replays exactly; None leaves the noise to torch's global generator."""
+        self.sampling_generator = None if seed is None else torch.Generator().manual_seed(seed)
 
     @torch.no_grad()
     def select_action(self, obs: dict) -> np.ndarray:

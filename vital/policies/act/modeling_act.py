@@ -344,7 +344,8 @@ class ACTPolicy(Policy):
             return predicted * self.norm.goal_std + self.norm.goal_mean
         return from_ee_frame(predicted * self.norm.relative_std + self.norm.relative_mean, state)
 
-    def reset(self) -> None:
+    def reset(self, seed: int | None = None) -> None:
+        super().reset(seed)  # ACT samples nothing at inference (its latent is zero); kept for the interface
         self.ensembler.reset()
         if self.chunks is not None:
             self.chunks.reset()

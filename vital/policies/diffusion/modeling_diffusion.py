@@ -189,6 +189,9 @@ class DiffusionPolicy(Policy):
 
     @torch.no_grad()
     def predict_chunk(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Denoise one chunk per batch row; the noise comes from ``generator``, else the episode's
+        `sampling_generator` (``reset(seed)``), else torch's global generator."""
+        generator = generator if generator is not None else self.sampling_generator
         cond = self._condition(batch)
         films = self.unet.global_films(cond)  # once per re-plan, not per denoising step
         # drawn where the generator lives (the CPU by default), so a seed gives the same noise on any device
@@ -200,7 +203,8 @@ class DiffusionPolicy(Policy):
             x = self.sampler.step(eps, t, x, generator=generator).prev_sample
         return self._from_unit(x, batch["state"])
 
-    def reset(self) -> None:
+    def reset(self, seed: int | None = None) -> None:
+        super().reset(seed)
         self.chunks.reset()
 
     @torch.no_grad()
