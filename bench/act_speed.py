@@ -4,12 +4,12 @@
     OMP_NUM_THREADS=2 .venv/bin/python bench/act_speed.py --old /tmp/act_orig --profile authors --steps 5
 
 ``--old DIR`` holds copies of an older ``modeling_act.py`` and ``encoders.py`` (e.g. ``git show
-REV:vital/policies/act/modeling_act.py``); they are loaded as separate modules beside the installed
+REV:vital/models/policies/act/modeling_act.py``); they are loaded as separate modules beside the installed
 ``vital`` so that both run in the same process with the same torch and the same weights. Steps
 alternate old, new, old, new (ABAB) and the medians are printed. Without ``--old`` only this checkout's
 code is timed.
 
-Profiles: ``cpu`` (vital.policies.act PROFILES["cpu"]: 48 x 64, hidden 256, batch 8) and ``authors``
+Profiles: ``cpu`` (vital.models.policies.act PROFILES["cpu"]: 48 x 64, hidden 256, batch 8) and ``authors``
 (the VITaL authors' configuration at 96 x 128: hidden 512, ff 3200, 4 / 7 layers, chunk 20, batch 4, six
 cameras + GelSight, frozen tactile encoder, as ../shared/peer/sxs_act.py). Random inputs; one training
 step is forward, backward and a fused AdamW step; inference is ``for_inference()`` then ``predict_chunk``
@@ -39,10 +39,10 @@ def load_old(folder: Path) -> types.ModuleType:
     enc_spec.loader.exec_module(encoders)
     source = (folder / "modeling_act.py").read_text()
     for old, new in [("from ...encoders import", "from _old_act_encoders import"),
-                     ("from ...features import", "from vital.features import"),
-                     ("from ..base import", "from vital.policies.base import"),
-                     ("from ..chunking import", "from vital.policies.chunking import"),
-                     ("from .configuration_act import", "from vital.policies.act.configuration_act import")]:
+                     ("from ...features import", "from vital.data.features import"),
+                     ("from ..base import", "from vital.models.policies.base import"),
+                     ("from ..chunking import", "from vital.models.policies.chunking import"),
+                     ("from .configuration_act import", "from vital.models.policies.act.configuration_act import")]:
         source = source.replace(old, new)
     module = types.ModuleType("_old_act_modeling")
     module.__file__ = str(folder / "modeling_act.py")
@@ -52,7 +52,7 @@ def load_old(folder: Path) -> types.ModuleType:
 
 
 def setup(profile: str):
-    from vital.policies.act.configuration_act import PROFILES, ACTConfig
+    from vital.models.policies.act.configuration_act import PROFILES, ACTConfig
 
     if profile == "cpu":
         cfg = dataclasses.replace(PROFILES["cpu"], modality="visuotactile")
@@ -122,7 +122,7 @@ def main() -> None:
         global CLOCK
         CLOCK = time.thread_time
     torch.set_num_threads(args.threads)
-    from vital.policies.act.modeling_act import ACTPolicy
+    from vital.models.policies.act.modeling_act import ACTPolicy
 
     cfg, stats = setup(args.profile)
     runners = {"new": Runner(ACTPolicy, cfg, stats)}

@@ -9,7 +9,7 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 
-from .lab import Lab, LabConfig, perturb_goal  # noqa: E402
+from .lab import Lab, LabConfig, RecordingEnd, perturb_goal  # noqa: E402
 from .tasks import TASKS, make_task  # noqa: E402
 
-__all__ = ["Lab", "LabConfig", "TASKS", "make_task", "perturb_goal"]
+__all__ = ["Lab", "LabConfig", "RecordingEnd", "TASKS", "make_task", "perturb_goal"]

@@ -90,6 +90,32 @@ def perturb_goal(goal, std: float, rng: np.random.Generator) -> np.ndarray:
     return goal
 
 
+
+class RecordingEnd:
+    """When a recorded episode ends: at the lab's outcome (success, an unrecoverable state or the
+    step limit), or, after a success, the task's ``record_after_success`` steps later (the hand
+    letting go of a stack and lifting clear), with success, reason and the rest held from the
+    outcome's step. `vital collect` and sim_node both end their episodes with it.
+
+        end = RecordingEnd(lab.task)
+        obs, info = lab.step(goal); info = end.update(info)   # until info["done"]
+    """
+
+    def __init__(self, task) -> None:
+        self.tail = task.record_after_success
+        self.outcome: dict | None = None  # the step's info that ended the task, success or not
+
+    def update(self, info: dict) -> dict:
+        """The step's ``info`` as the recording sees it."""
+        if self.outcome is None and info["done"]:
+            self.outcome = info
+        if self.outcome is None:
+            return info
+        tail = self.tail if self.outcome["success"] else 0
+        held = {k: self.outcome[k] for k in ("success", "unrecoverable", "reason")}
+        return {**info, **held, "done": info["step"] >= self.outcome["step"] + tail}
+
+
 class Lab:
     """One simulated bench; switches task on reset. Not thread-safe."""
 

@@ -18,7 +18,7 @@ os.environ["ROS_DOMAIN_ID"] = str(1 + os.getpid() % 100)
 @pytest.fixture(scope="session")
 def small_bags(tmp_path_factory):
     """Three real usb_plug episode bags from `vital collect` (48 x 64 cameras, full-size tactile)."""
-    from vital.collect import collect
+    from vital.io.collect import collect
 
     root = tmp_path_factory.mktemp("bags")
     collect("usb_plug", 3, root, first_seed=20, height=48, width=64, progress=False)
@@ -32,7 +32,7 @@ TINY_DIFFUSION = ["cameras=wrist,front", "image_size=32x48", "tactile_size=32x48
 
 
 def _tiny_checkpoint(name: str, overrides: list[str], bags, tmp_path_factory):
-    from vital.train import make_config, train
+    from vital.training.train import make_config, train
 
     root = tmp_path_factory.mktemp(f"tiny_{name}")
     checkpoint = root / f"{name}.pt"

@@ -1,4 +1,4 @@
-"""Started by tests/test_device.py under torchrun: a few ACT training steps through vital.train's own
+"""Started by tests/test_device.py under torchrun: a few ACT training steps through vital.training.train's own
 parts (setup, train_batch, train_step, Distributed), each rank saving its weights at the end.
 
     python -m torch.distributed.run --nproc_per_node 2 tests/ddp_sync_worker.py BAGS CACHE OUT sync|nosync STEPS
@@ -12,8 +12,9 @@ from pathlib import Path
 
 import torch
 
-from vital.device import Distributed, cpu_state_dict, grad_scaler
-from vital.train import make_config, setup, train_batch, train_step
+from vital.training.distributed import Distributed
+from vital.training.device import cpu_state_dict, grad_scaler
+from vital.training.train import make_config, setup, train_batch, train_step
 
 TINY_ACT = ["cameras=wrist,front", "image_size=32x48", "tactile_size=32x48", "hidden_dim=64", "feedforward_dim=128",
             "encoder_layers=1", "decoder_layers=1", "heads=4", "horizon=10", "dropout=0.0", "threads=1",

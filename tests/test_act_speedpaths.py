@@ -9,10 +9,10 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from vital.encoders import ResNet18
-from vital.policies.act.configuration_act import PROFILES
-from vital.policies.act.modeling_act import (ACTPolicy, bernoulli_dropout, drop_positions, feature_map_size,
-                                             sine_positions_2d)
+from vital.models.encoders import ResNet18
+from vital.models.policies.act.configuration_act import PROFILES
+from vital.models.policies.act.modeling_act import (ACTPolicy, bernoulli_dropout, drop_positions, feature_map_size,
+                                                    sine_positions_2d)
 
 SMALL = dict(cameras=("wrist", "front"), image_size=(48, 64), tactile_size=(32, 48), hidden_dim=64,
              feedforward_dim=96, encoder_layers=2, decoder_layers=3, heads=4, horizon=6, dropout=0.0)

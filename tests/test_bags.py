@@ -13,10 +13,10 @@ import pytest
 import yaml
 from mcap_ros2.reader import read_ros2_messages
 
-from vital import bags
-from vital import lab_messages as lm
-from vital import messages as msg
-from vital import topics as t
+from vital.io import bags
+from vital.io import lab_messages as lm
+from vital.io import messages as msg
+from vital.io import topics as t
 
 V9_FIELDS = {"version", "storage_identifier", "duration", "starting_time", "message_count",
              "topics_with_message_count", "compression_format", "compression_mode", "relative_file_paths",
@@ -139,7 +139,7 @@ def test_unknown_topic_is_named(tmp_path):
 
 
 def test_collect_writes_the_same_layout(tmp_path):
-    from vital.collect import collect
+    from vital.io.collect import collect
 
     results = collect("cube_stack", 1, tmp_path, first_seed=0, height=24, width=32, progress=False)
     meta = bags.read_metadata(results[0]["path"])
@@ -155,7 +155,7 @@ def test_collect_writes_the_same_layout(tmp_path):
 def test_collect_in_processes_gives_one_process_episodes_in_seed_order(tmp_path):
     """Seeds 8-10 shared by two processes land as episode_0000..0002 in seed order, message for
     message the episodes one process records, with no staging folder left behind."""
-    from vital.collect import collect
+    from vital.io.collect import collect
 
     kwargs = dict(first_seed=8, height=24, width=32, progress=False, cameras=("wrist",))  # "10" < "8" as text
     alone = collect("cube_stack", 3, tmp_path / "alone", **kwargs)
@@ -229,9 +229,9 @@ def test_a_stacking_demo_goes_on_past_the_success_with_the_hand_open(tmp_path):
     """Stacking succeeds only once the hand lets go: the demo must show the opening for more than
     its last frame, or a policy never learns to let go."""
     from sim_bridge.tasks.stacking import CubeStack
-    from vital.collect import collect
-    from vital.dataset import Preprocessing, load_episodes
-    from vital.train import make_config
+    from vital.io.collect import collect
+    from vital.data.dataset import Preprocessing, load_episodes
+    from vital.training.train import make_config
 
     (result,) = collect("cube_stack", 1, tmp_path, first_seed=0, height=24, width=32, progress=False)
     facts = bags.read_metadata(result["path"])["custom_data"]
@@ -247,7 +247,7 @@ def test_a_stacking_demo_goes_on_past_the_success_with_the_hand_open(tmp_path):
 
 def test_demo_goal_extent_spans_every_goal_sent(small_bags, tmp_path):
     """`vital bench workspace --bags`: the box of the demos' goals, checked with the mcap reader."""
-    from vital.bench import demo_goal_extent
+    from vital.bench.lab import demo_goal_extent
 
     extent = demo_goal_extent(small_bags)
     goals = np.array([[m.ros_msg.pose.position.x, m.ros_msg.pose.position.y, m.ros_msg.pose.position.z]

@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import pytest
 import torch
 
-from vital.policies.chunking import ChunkQueue
+from vital.models.policies.chunking import ChunkQueue
 
 
 class CountingPolicy:

@@ -115,7 +115,7 @@ def test_lab_clamps_goals_to_workspace_and_reports_it():
 def test_every_corner_of_the_workspace_is_held_steadily():
     """The box lies within the arm's reach: held at each corner, the hand stays within 2 mm of it
     (near the stretched-arm singularity the impedance law would oscillate by centimetres)."""
-    from vital.bench import bench_workspace
+    from vital.bench.lab import bench_workspace
 
     result = bench_workspace()
     assert len(result["corners"]) == 8
@@ -124,7 +124,7 @@ def test_every_corner_of_the_workspace_is_held_steadily():
 
 def test_a_box_beyond_reach_is_measured_as_such():
     """The same measure fails the old, larger box, whose far top corners the arm cannot hold."""
-    from vital.bench import bench_workspace
+    from vital.bench.lab import bench_workspace
 
     result = bench_workspace(high=(0.75, 0.35, 0.45))
     assert result["worst_error_mm"] > 20.0, result["corners"]

@@ -2,18 +2,18 @@
 across resumed runs, the figure, the protocol's checks; then a real tiny curve (2 evaluations of
 2 trials) from a trained policy, consistent with `vital eval` on the same checkpoint."""
 
-import argparse
 import json
 import math
 
 import pytest
 import torch
 
-import vital.evaluate
-from vital.curves import (CurvePoint, RolloutCheck, add_curve_parser, append_point, best_point, curve_from_checkpoints,
-                          curve_paths, plot_curve, read_curve, record_rollout, rollout_point, run_snapshots,
-                          snapshot_path)
-from vital.evaluate import Trial, evaluate, summarize, wilson_interval
+import vital.eval.evaluate
+from vital.cli import main
+from vital.eval.curves import (CurvePoint, RolloutCheck, append_point, best_point, curve_from_checkpoints, plot_curve,
+                               read_curve, rollout_point)
+from vital.training.run_files import curve_paths, run_snapshots, snapshot_path
+from vital.eval.evaluate import Trial, evaluate, summarize, wilson_interval
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -104,22 +104,22 @@ def _summary(successes, trials=2):
                             40 + i, 0.1, milestones=stage(i < successes)) for i in range(trials)])
 
 
-def test_record_rollout_keeps_the_best_and_passes_the_device_only_where_taken(tmp_path, monkeypatch):
+def test_recording_a_rollout_keeps_the_best_and_passes_the_device_only_where_taken(tmp_path, monkeypatch):
     outcomes, calls = iter([1, 2, 2, 1, 0]), []
 
     def fake_evaluate(policy_path, task, trials, noise, pad, first_seed, workers, max_steps):
         calls.append((str(policy_path), task, trials, noise, pad, first_seed, workers, max_steps))
         return _summary(next(outcomes), trials)
 
-    monkeypatch.setattr(vital.evaluate, "evaluate", fake_evaluate)
+    monkeypatch.setattr(vital.eval.curves, "evaluate", fake_evaluate)
     check, out = RolloutCheck("usb_plug", every=10, trials=2, workers=1), tmp_path / "act.pt"
     with pytest.warns(UserWarning, match="takes no device: curve rollouts run on the CPU"):
-        kept = [record_rollout(check, out, snapshot_path(out, s), s, 0.1, device="cuda", log=lambda *a: None)[1]
+        kept = [check.record(out, snapshot_path(out, s), s, 0.1, device="cuda", log=lambda *a: None)[1]
                 for s in (10, 20, 30, 40)]
     assert [b.step for b in kept] == [10, 20, 30, 30]  # 1/2, 2/2, 2/2 (a tie: the later), then 1/2
     assert kept[-1].checkpoint == str(snapshot_path(out, 30))
     # a resumed run evaluates step 30 again and does worse: the best goes back to step 20's snapshot
-    point, best = record_rollout(check, out, snapshot_path(out, 30), 30, 0.1, log=lambda *a: None)
+    point, best = check.record(out, snapshot_path(out, 30), 30, 0.1, log=lambda *a: None)
     assert point.successes == 0 and best.checkpoint == str(snapshot_path(out, 20))
     assert calls[0] == (str(tmp_path / "act.step0000010.pt"), "usb_plug", 2, 0.0025, "test", 5000, 1, 300)
     csv_path, png_path = curve_paths(out)
@@ -134,7 +134,7 @@ def test_record_rollout_keeps_the_best_and_passes_the_device_only_where_taken(tm
         seen["device"] = device
         return _summary(0, kwargs["trials"])
 
-    monkeypatch.setattr(vital.evaluate, "evaluate", evaluate_on)
+    monkeypatch.setattr(vital.eval.curves, "evaluate", evaluate_on)
     rollout_point(check, out, 50, 0.1, device="cuda:0")
     assert seen["device"] == "cuda:0"
 
@@ -194,10 +194,7 @@ def test_tiny_curve_over_saved_checkpoints_resumes_and_keeps_the_later_tie(tiny_
     assert len(lines) == 2
 
     # run again (through the subcommand): every step is in the CSV, nothing is rolled out
-    monkeypatch.setattr(vital.evaluate, "evaluate", lambda *a, **k: pytest.fail("re-evaluated a finished step"))
-    parser = argparse.ArgumentParser()
-    add_curve_parser(parser.add_subparsers(dest="command"))
-    args = parser.parse_args(["curve", "--task", "usb_plug", "--run", str(out), "--trials", "2", "--max-steps", "8",
-                              "--workers", "1"])
-    assert args.func(args) == 0
+    monkeypatch.setattr(vital.eval.curves, "evaluate", lambda *a, **k: pytest.fail("re-evaluated a finished step"))
+    assert main(["curve", "--task", "usb_plug", "--run", str(out), "--trials", "2", "--max-steps", "8",
+                 "--workers", "1"]) == 0
     assert all(same(a, b) for a, b in zip(read_curve(csv_path), points))

@@ -8,11 +8,12 @@ import pytest
 
 from sim_bridge import Lab, LabConfig
 from sim_bridge.operators import run_episode
-from vital import bags, dataset
-from vital import lab_messages as lm
-from vital import topics as t
-from vital.dataset import (STD_FLOOR, Episode, Preprocessing, load_episode, load_episodes, normalisation_stats,
-                           sample_timesteps, split_episodes)
+from vital.data import dataset
+from vital.data.dataset import (STD_FLOOR, Episode, Preprocessing, load_episode, load_episodes, normalisation_stats,
+                                sample_timesteps, split_episodes)
+from vital.io import bags
+from vital.io import lab_messages as lm
+from vital.io import topics as t
 
 SMALL = Preprocessing(image_size=(48, 64), tactile_size=(60, 80))
 SMALL_OBJECTS = dataclasses.replace(SMALL, cameras=("wrist",), objects=True)  # one camera: a faster decode

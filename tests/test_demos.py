@@ -7,11 +7,11 @@ import pytest
 
 from sim_bridge import Lab, LabConfig
 from sim_bridge.operators import make_operator
-from vital import bags
-from vital import topics as t
-from vital.collect import collect, record_episode
-from vital.dataset import Episode, Preprocessing, load_episodes, trim_idle_start
-from vital.train import make_config
+from vital.io import bags
+from vital.io import topics as t
+from vital.io.collect import collect, record_episode
+from vital.data.dataset import Episode, Preprocessing, load_episodes, trim_idle_start
+from vital.training.train import make_config
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +82,7 @@ class _Executed:
 
 @pytest.mark.parametrize("noise", [0.0, 0.004])
 def test_dart_noise_moves_the_executed_goals_and_records_the_operators(lab, tmp_path, noise):
-    from vital.dataset import decode_bag
+    from vital.data.dataset import decode_bag
 
     spy = _Executed(lab)
     result = record_episode(spy, tmp_path / "episode", "cube_stack", 5, dart_noise=noise)

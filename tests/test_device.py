@@ -11,14 +11,14 @@ import numpy as np
 import pytest
 import torch
 
-from vital.curves import RolloutCheck, best_point, read_curve
-from vital.dataset import Preprocessing, load_episodes
-from vital.device import autocast, grad_scaler, resolve_device
-from vital.evaluate import evaluate
-from vital.loader import step_loader
-from vital.pretrain import make_config as pretrain_config
-from vital.pretrain import pretrain
-from vital.train import load_policy, make_config, train, train_batch
+from vital.eval.curves import RolloutCheck, best_point, read_curve
+from vital.data.dataset import Preprocessing, load_episodes
+from vital.training.device import autocast, grad_scaler, resolve_device
+from vital.eval.evaluate import evaluate
+from vital.training.loader import step_loader
+from vital.models.pretraining.configuration_pretraining import make_config as pretrain_config
+from vital.training.pretrain import pretrain
+from vital.training.train import load_policy, make_config, train, train_batch
 
 HERE = Path(__file__).parent
 TINY = {

@@ -1,7 +1,7 @@
 """The ROS graph acts as the in-process evaluation does: driven over real DDS by sim_node, camera_node
 and gelsight_node, policy_node publishes the goals that the same checkpoint's ``select_action`` gives
 in-process for the same observations, decoded from the recorded messages by the one function that
-policy_node uses (vital.lab_messages.observation_from_messages). Diffusion Policy plans ahead on
+policy_node uses (vital.io.lab_messages.observation_from_messages). Diffusion Policy plans ahead on
 policy_node's worker thread and in the foreground in-process; both draw their sampling noise from
 torch's generator seeded with the node's ``seed``."""
 
@@ -12,11 +12,11 @@ import torch
 from ros_procs import node, stop, trigger, wait_for
 from sim_bridge import LabConfig
 from sim_bridge.lab import GRIPPER_MAX
-from vital import bags
-from vital import lab_messages as lm
-from vital import messages as msg
-from vital import topics as t
-from vital.train import load_policy
+from vital.io import bags
+from vital.io import lab_messages as lm
+from vital.io import messages as msg
+from vital.io import topics as t
+from vital.training.train import load_policy
 
 CAMERAS = ("wrist", "front")  # the tiny checkpoints'
 STEPS = 20  # policy steps to compare

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from vital.evaluate import Trial, evaluate, run_trial, summarize, tangential_strain, wilson_interval
+from vital.eval.evaluate import Trial, evaluate, run_trial, summarize, tangential_strain, wilson_interval
 
 
 def test_wilson_interval_known_values():

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from vital.feature_cache import attach_features, encoder_digest, feature_stats
+from vital.data.feature_cache import attach_features, encoder_digest, feature_stats
 from test_policies import TINY  # the same tiny models
-from vital.train import load_policy, make_config, setup, train, windows
+from vital.training.train import load_policy, make_config, setup, train, windows
 
 @pytest.fixture(scope="module")
 def episode_cache(small_bags, tmp_path_factory):

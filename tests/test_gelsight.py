@@ -10,8 +10,8 @@ import pytest
 
 from sim_bridge import Lab, LabConfig
 from sim_bridge.controller import CartesianImpedance, ImpedanceGains
-from sim_bridge.gelsight import (HEIGHT, MARKER_COLS, MARKER_ROWS, PADS, WIDTH, GelPad, GelSight,
-                                 lab_preview, make_pad, tent_weights)
+from sim_bridge.gelsight import (HEIGHT, MARKER_COLS, MARKER_ROWS, PADS, WIDTH, GelPad, GelSight, lab_preview, make_pad,
+                                 tent_weights)
 from sim_bridge.operators import make_operator
 from sim_bridge.scene import build_model
 

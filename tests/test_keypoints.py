@@ -1,11 +1,11 @@
-"""Learned keypoints (`vital.policies.keypoints`): a spatial softmax reads where a detector fires,
+"""Learned keypoints (`vital.models.policies.keypoints`): a spatial softmax reads where a detector fires,
 and a policy configured with them refuses combinations it cannot honour."""
 
 import pytest
 import torch
 
-from vital.policies.keypoints import KeypointHead, cell_grid
-from vital.train import make_config
+from vital.models.policies.keypoints import KeypointHead, cell_grid
+from vital.training.train import make_config
 
 
 def test_grid_runs_from_minus_one_to_one_across_the_map():

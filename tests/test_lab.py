@@ -40,8 +40,14 @@ def test_observation_contents(lab):
         assert bare.reset("usb_plug", seed=3)["tactile"] is None
 
 
-def test_default_resolution_is_the_papers():
-    assert (LabConfig().height, LabConfig().width) == (240, 320)
+def test_default_lab_renders_at_the_papers_resolution():
+    """A lab made with the defaults gives every camera image at 240 x 320 (the paper's), and the
+    cameras' intrinsics are for that size."""
+    with Lab(LabConfig(tactile=False)) as lab:
+        obs = lab.reset("cube_stack", seed=0)
+        assert {name: image.shape for name, image in obs["images"].items()} == {n: (240, 320, 3) for n in CAMERA_NAMES}
+        k = intrinsics(lab.model, "wrist", lab.config.height, lab.config.width)
+        assert (k[0, 2], k[1, 2]) == (160, 120)
 
 
 @pytest.mark.parametrize("task", list(TASKS))
@@ -170,3 +176,30 @@ def test_physics_state_mirrors_a_lab_in_another_instance(lab):
             assert np.array_equal(mirror.observe()["images"][name], lab.observe()["images"][name])
         with pytest.raises(ValueError, match="must have"):
             mirror.load_state(state[:-1])
+
+
+def test_a_recording_ends_at_the_outcome_or_after_a_successs_tail():
+    """`RecordingEnd`: a failure ends the recording at its step; a success goes on for the task's
+    record_after_success steps with success and reason held from the outcome's step."""
+    from sim_bridge import RecordingEnd
+
+    stack = CubeStack()
+    assert stack.record_after_success == 10
+
+    def steps(outcome_step, success, until):
+        end, seen = RecordingEnd(stack), []
+        for step in range(1, until + 1):
+            done = step >= outcome_step
+            info = {"step": step, "done": done, "success": success and step == outcome_step,
+                    "unrecoverable": False, "reason": "stacked" if success and done else ("step limit" if done else "")}
+            seen.append(end.update(info))
+            if seen[-1]["done"]:
+                break
+        return end, seen
+
+    end, seen = steps(5, success=False, until=30)
+    assert seen[-1]["step"] == 5 and end.outcome["step"] == 5 and not seen[-1]["success"]
+    end, seen = steps(5, success=True, until=30)
+    assert seen[-1]["step"] == 15 and end.outcome["step"] == 5
+    assert all(s["success"] and s["reason"] == "stacked" for s in seen[4:])  # held while the hand lets go
+    assert not any(s["done"] for s in seen[:-1])

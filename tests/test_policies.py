@@ -15,13 +15,13 @@ import torch
 from diffusers import DDPMScheduler
 
 from sim_bridge import Lab, LabConfig
-from vital.dataset import Preprocessing, load_episodes
-from vital.policies import POLICIES
-from vital.policies.act.modeling_act import TemporalEnsembler
-from vital.policies.augment import random_shift
-from vital.policies.base import PAPER_MODALITIES as MODALITIES
-from vital.policies.diffusion.modeling_diffusion import make_scheduler
-from vital.train import checkpoint_config, load_policy, make_config, policy_stats, save_policy, train, windows
+from vital.data.dataset import Preprocessing, load_episodes
+from vital.models.policies import POLICIES
+from vital.models.policies.act.modeling_act import TemporalEnsembler
+from vital.models.policies.augment import random_shift
+from vital.models.policies.base import PAPER_MODALITIES as MODALITIES
+from vital.models.policies.diffusion.modeling_diffusion import make_scheduler
+from vital.training.train import checkpoint_config, load_policy, make_config, policy_stats, save_policy, train, windows
 
 # small enough to train in seconds on a CPU
 TINY = {
@@ -106,6 +106,20 @@ def test_diffusion_denoises_goals_relative_to_the_ee_or_in_the_world_frame(relat
     if relative:
         centre[..., :3] += batch["state"][:, None, :3]
     torch.testing.assert_close(policy._from_unit(torch.zeros_like(unit), batch["state"]), centre)
+
+
+def test_diffusion_films_split_computes_the_unsplit_condition():
+    """DP's FiLM split (the global part once per re-plan, the step part per denoising step) gives
+    Linear(Mish([step embedding, global condition])) of Diffusion Policy's block, unsplit."""
+    from vital.models.policies.diffusion.modeling_diffusion import ConditionalResidualBlock1D
+
+    torch.manual_seed(0)
+    block = ConditionalResidualBlock1D(4, 16, step_dim=8, cond_dim=12, kernel=5, groups=8)
+    x, step, cond = torch.randn(3, 4, 10), torch.randn(3, 8), torch.randn(3, 12)
+    film = block.film(torch.cat([step, cond], dim=-1))  # the unsplit condition
+    scale, bias = film.unsqueeze(-1).chunk(2, dim=1)
+    expected = block.block2(scale * block.block1(x) + bias) + block.residual(x)
+    torch.testing.assert_close(block(x, step, block.global_film(cond)), expected)
 
 
 def test_a_seeded_episode_of_diffusion_policy_replays(episodes):
@@ -371,9 +385,9 @@ def test_resumed_training_ends_where_an_unbroken_run_does(small_bags, tmp_path):
 def test_training_step_profile_accounts_for_every_stage(name, small_bags, tmp_path):
     """`vital bench train`'s stages add up to the step and the encoders' share is found: their
     backward is zero only when no encoder trains (tactile-only with the frozen pretrained one)."""
-    from vital.bench import bench_train
-    from vital.pretrain import make_config as pretrain_config
-    from vital.pretrain import pretrain
+    from vital.bench.training import bench_train
+    from vital.models.pretraining.configuration_pretraining import make_config as pretrain_config
+    from vital.training.pretrain import pretrain
 
     encoders = tmp_path / "encoders.pt"
     pretrain(small_bags, pretrain_config("cpu", ["steps=1", "val_fraction=0", "n_samples=3", "dt_min=2",
@@ -386,7 +400,10 @@ def test_training_step_profile_accounts_for_every_stage(name, small_bags, tmp_pa
         assert set(result["stages_ms"]) == {"data", "encoders_forward", "head_forward", "encoders_backward",
                                             "head_backward", "optimiser"}
         assert all(v >= 0 for v in result["stages_ms"].values()), result["stages_ms"]
-        assert sum(result["stages_share"].values()) == pytest.approx(1.0)
+        # every mark in place: each stage between its marks takes time (stages_share is normalised, so
+        # its sum says nothing)
+        assert all(result["stages_ms"][k] > 0 for k in ("data", "head_forward", "head_backward", "optimiser")), \
+            result["stages_ms"]
         assert result["peak_rss_mb"] > 100
     assert trained["stages_ms"]["encoders_forward"] > 0 and trained["stages_ms"]["encoders_backward"] > 0
     assert frozen["stages_ms"]["encoders_forward"] > 0 and frozen["stages_ms"]["encoders_backward"] == 0
@@ -434,7 +451,7 @@ def test_state_modality_reads_the_objects_trains_and_acts_in_the_lab(name, small
     """The privileged-state baseline: EE, gripper and the objects' poses (/sim/object_poses), no
     encoders. It trains from sim bags, its chunks depend on the objects, it rolls out in the lab, and
     an observation without the poses is a named error."""
-    from vital.evaluate import evaluate
+    from vital.eval.evaluate import evaluate
 
     config = make_config(name, "cpu", "state", overrides=TINY[name] + ["steps=2", "val_every=2", "val_samples=4"])
     assert Preprocessing.of(config).objects
@@ -520,7 +537,7 @@ def test_weight_ema_averages_the_trainable_weights_and_copies_the_rest():
     weights stay the policy's and buffers follow it; a state of torch's AveragedModel loads."""
     from torch import nn
 
-    from vital.ema import WeightEMA
+    from vital.training.ema import WeightEMA
 
     torch.manual_seed(0)
     model = nn.Sequential(nn.Linear(3, 4), nn.BatchNorm1d(4), nn.Linear(4, 2))

@@ -9,7 +9,7 @@ import time
 import numpy as np
 
 from ros_procs import monitor, node, stop, wait_for
-from vital import topics as t
+from vital.io import topics as t
 
 CAMERAS = ("camera_node", "cameras:=['wrist','front']", "height:=48", "width:=64")
 

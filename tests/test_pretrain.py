@@ -12,9 +12,10 @@ import pytest
 import torch
 from torch import nn
 
-from vital.encoders import ResNet18, load_torchvision_weights
-from vital.pretrain import (VitalModel, contrastive_loss, load_encoders, make_config, pretrain,
-                            retrieval_top1)
+from vital.models.encoders import ResNet18, load_torchvision_weights
+from vital.models.pretraining.modeling_pretraining import VitalModel, contrastive_loss, load_encoders, retrieval_top1
+from vital.models.pretraining.configuration_pretraining import make_config
+from vital.training.pretrain import pretrain
 
 FAST = ["steps=8", "val_every=4", "val_sets=2", "n_samples=5", "episodes_per_step=2",
         "image_size=32x48", "tactile_size=32x48"]
@@ -131,9 +132,11 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_ddp_first_step_matches_one_process(small_bags, tmp_path):
-    """Two gloo processes sharing a global batch of 2 demonstrations see the loss one process sees."""
-    common = ["--bags", str(small_bags), "--profile", "cpu", "--cache", str(tmp_path / "cache"), "--steps", "1"]
+def test_ddp_pretraining_matches_one_process(small_bags, tmp_path):
+    """Two gloo processes sharing each global batch of 2 demonstrations train the encoders one process
+    trains: the first loss, and after three synchronised updates the weights and the validation loss
+    (a rank whose gradients were not averaged with the other's would step elsewhere)."""
+    common = ["--bags", str(small_bags), "--profile", "cpu", "--cache", str(tmp_path / "cache"), "--steps", "3"]
     sets = [arg for s in FAST if not s.startswith("steps") for arg in ("--set", s)] + ["--set", "threads=1"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     single = tmp_path / "one" / "enc.pt"
@@ -143,6 +146,11 @@ def test_ddp_first_step_matches_one_process(small_bags, tmp_path):
     subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2",
                     f"--master_port={free_port()}", "-m", "vital", "pretrain", *common, *sets, "--out", str(double)],
                    check=True, env=env, capture_output=True, timeout=600)
-    one = json.loads((single.parent / "metrics.json").read_text())["first_step_loss"]
-    two = json.loads((double.parent / "metrics.json").read_text())["first_step_loss"]
-    assert two == pytest.approx(one, rel=1e-5)
+    one, two = (json.loads((path.parent / "metrics.json").read_text()) for path in (single, double))
+    assert two["first_step_loss"] == pytest.approx(one["first_step_loss"], rel=1e-5)
+    assert two["val_loss_after"] == pytest.approx(one["val_loss_after"], rel=1e-4)
+    assert one["val_loss_after"] != pytest.approx(one["val_loss_before"], rel=1e-4)  # the updates changed something
+    weights = [torch.load(path, weights_only=True) for path in (single, double)]
+    for part in ("vision_encoder", "tactile_encoder"):
+        for name, value in weights[0][part].items():
+            torch.testing.assert_close(weights[1][part][name], value, rtol=1e-4, atol=1e-5, msg=f"{part}.{name}")

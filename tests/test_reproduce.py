@@ -7,10 +7,10 @@ import math
 
 import pytest
 
-from vital.claims import CLAIMS, check, claims_table
+from vital.eval.claims import CLAIMS, check, claims_table
 from vital.cli import main
-from vital.evaluate import Trial, summarize
-from vital.reproduce import Cell, cells, load_results, overrides_for, report_table, reproduce
+from vital.eval.evaluate import Trial, summarize
+from vital.eval.reproduce import Cell, cells, load_results, overrides_for, report_table, reproduce
 
 TINY_PRETRAIN = ["steps=4", "val_every=4", "val_sets=2", "n_samples=5", "episodes_per_step=2", "dt_min=3",
                  "cameras=wrist,front", "image_size=32x48", "tactile_size=32x48", "threads=2"]
@@ -160,9 +160,9 @@ def test_demo_recipes_are_valid_and_the_state_one_runs_end_to_end(tmp_path, monk
     """Every `vital demo` recipe's overrides build the configurations they name; the state recipe,
     shrunk to 2 demos, 2 steps and 1 trial, collects, trains and evaluates in the lab and writes its
     record, and says what it ran."""
-    from vital import demo
-    from vital.pretrain import make_config as pretrain_config
-    from vital.train import make_config as train_config
+    from vital.eval import demo
+    from vital.models.pretraining.configuration_pretraining import make_config as pretrain_config
+    from vital.training.train import make_config as train_config
 
     for recipe in demo.RECIPES.values():
         config = train_config("act", "cpu", recipe.modality, None, list(recipe.train))
@@ -180,3 +180,28 @@ def test_demo_recipes_are_valid_and_the_state_one_runs_end_to_end(tmp_path, monk
     assert sorted(p.name for p in (tmp_path / "bags" / "cube_stack").iterdir()) == ["episode_0000", "episode_0001"]
     printed = capsys.readouterr().out
     assert "privileged-state policy" in printed and "cube_stack, ACT state: " in printed
+
+
+def test_compare_two_records_with_the_claims_tests(tmp_path, capsys):
+    """`vital compare` on a `vital eval --json` file and a grid record's cell: Fisher's exact test on
+    successes and each stage, Mann-Whitney U on strain (scipy's, two-sided); a missing cell is a
+    one-line error naming the cells there are."""
+    from scipy.stats import fisher_exact, mannwhitneyu
+
+    def record(wins, lifted, strains):
+        trials = [Trial(seed, seed < wins, False, "", 300, s, milestones={"lifted": seed < lifted})
+                  for seed, s in enumerate(strains)]
+        return summarize(trials) | {"per_trial": [dataclasses.asdict(t) for t in trials]}
+
+    first, second = record(2, 11, [0.1 + 0.01 * i for i in range(20)]), record(9, 12, [0.2 + 0.02 * i for i in range(20)])
+    (tmp_path / "first.json").write_text(json.dumps(first))
+    (tmp_path / "grid.json").write_text(json.dumps({"pretraining": {}, "cells": {"act_vision_vital": second}}))
+    assert main(["compare", str(tmp_path / "first.json"), f"{tmp_path / 'grid.json'}:act_vision_vital", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["success"][:4] == [2, 20, 9, 20]
+    assert result["success"][4] == pytest.approx(fisher_exact([[2, 18], [9, 11]]).pvalue)
+    assert result["stages"]["lifted"][2] == pytest.approx(fisher_exact([[11, 9], [12, 8]]).pvalue)
+    assert result["strain"][2] == pytest.approx(mannwhitneyu([t["strain"] for t in first["per_trial"]],
+                                                             [t["strain"] for t in second["per_trial"]]).pvalue)
+    assert main(["compare", str(tmp_path / "first.json"), f"{tmp_path / 'grid.json'}:nope"]) == 2
+    assert "has no cell 'nope' (cells: act_vision_vital)" in capsys.readouterr().err

@@ -14,11 +14,11 @@ from mcap_ros2.reader import read_ros2_messages
 
 from sim_bridge.cameras import CAMERA_NAMES
 from sim_bridge.tasks.stacking import CubeStack
-from vital import bags
-from vital import lab_messages as lm
-from vital import messages as msg
-from vital import topics as t
-from vital.bringup import BringupConfig, Graph
+from vital.io import bags
+from vital.io import lab_messages as lm
+from vital.io import messages as msg
+from vital.io import topics as t
+from vital_nodes.bringup import BringupConfig, Graph
 
 from ros_procs import monitor, node, stop, wait_for, wait_matched
 
@@ -186,7 +186,7 @@ def test_scripted_episode_through_dds_reaches_success_in_lockstep(tmp_path):
 
 
 def test_goals_replay_resets_the_sim_and_re_executes_the_episode(tmp_path):
-    from vital.collect import collect
+    from vital.io.collect import collect
 
     (result,) = collect("cube_stack", 1, tmp_path, first_seed=0, height=H, width=W, progress=False)
     assert result["success"]
@@ -252,7 +252,7 @@ def _free_port() -> int:
 def test_vr_teleop_over_websocket_moves_the_arm_and_labels_the_episode(tmp_path):
     from websockets.sync.client import connect
 
-    from vital.teleop import vr_test_client
+    from vital_nodes.teleop import vr_test_client
 
     port = _free_port()
     sim = node("sim_node", "task:=cube_stack")

@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from vital import bags
-from vital import topics as t
+from vital.io import bags
+from vital.io import topics as t
 
 from ros_procs import start, wait_for
 
@@ -57,14 +57,19 @@ def declared_defaults(module: str) -> dict:
     return out
 
 
-def test_parameter_file_names_declared_parameters_with_their_defaults():
+def test_parameter_file_names_declared_parameters_with_their_types():
+    """lab.yaml sets only parameters the nodes declare, each with its declared type (ROS refuses a
+    value of another type); its values are configuration and may differ from the code's defaults."""
     sections = yaml.safe_load((PACKAGE / "config" / "lab.yaml").read_text())
+    assert {"sim_node", "camera_node", "gelsight_node", "teleop_node", "recorder_node"} <= set(sections)
     for section, body in sections.items():
         module = section.rstrip("_0123456789")  # camera_node_0 -> camera_node
         declared = declared_defaults(module)
         for name, value in body["ros__parameters"].items():
             assert name in declared, f"{section}: {name} is not a parameter of {module}"
-            assert declared[name] == value, f"{section}: {name} is {value!r} here, {declared[name]!r} in {module}"
+            if declared[name] is not None:
+                assert type(value) is type(declared[name]), \
+                    f"{section}: {name} is {value!r} here, a {type(declared[name]).__name__} in {module}"
 
 
 def test_install_has_every_node_launch_file_and_parameters(install):
@@ -73,7 +78,8 @@ def test_install_has_every_node_launch_file_and_parameters(install):
         assert os.access(install / "vital_nodes" / "lib" / "vital_nodes" / node, os.X_OK), node
     assert (share / "package.xml").is_file() and (share / "launch" / "lab.launch.py").is_file()
     assert (share / "config" / "lab.yaml").is_file()
-    compile((share / "launch" / "lab.launch.py").read_text(), "lab.launch.py", "exec")  # launch is not on PyPI
+    assert list((install / "vital_nodes" / "lib").glob("python3*/site-packages/vital_nodes/webxr.html")), \
+        "the VR teleop page is not installed beside teleop_node"
     found = subprocess.run(["sh", "-c", f'. "{install}/local_setup.sh" && exec "{sys.executable}" -c '
                             '"from ament_index_python.packages import get_package_share_directory as g; '
                             "print(g('vital_nodes'))\""], capture_output=True, text=True)
@@ -113,3 +119,73 @@ def test_installed_nodes_come_up_and_stop_cleanly(install, tmp_path):
 
     replay = ros2_run(install, "replay_node", *common, "-p", f"bag:={episode}", "-p", "rate:=4.0")
     assert replay.wait(60) == 0, replay.stdout.read()
+
+
+class _Recorded:
+    """A stand-in for one launch API class: it keeps the arguments it was made with."""
+
+    def __init__(self, *args, **kwargs):
+        self.args, self.kwargs = args, kwargs
+
+
+def _launch_file(monkeypatch, tmp_path):
+    """lab.launch.py loaded with stand-ins for the `launch` / `launch_ros` classes it uses (they come
+    with a ROS install, not from PyPI; the Dockerfile's image runs the real `ros2 launch`)."""
+    import types
+
+    import ament_index_python.packages
+
+    values: dict[str, str] = {}
+
+    class LaunchConfiguration(_Recorded):
+        def perform(self, context):
+            return values[self.args[0]]
+
+    modules = {"launch": {"LaunchDescription": _Recorded}, "launch.actions": {
+        "DeclareLaunchArgument": _Recorded, "LogInfo": _Recorded, "OpaqueFunction": _Recorded},
+        "launch.substitutions": {"LaunchConfiguration": LaunchConfiguration}, "launch_ros": {},
+        "launch_ros.actions": {"Node": _Recorded}}
+    for name, attributes in modules.items():
+        monkeypatch.setitem(sys.modules, name, types.SimpleNamespace(**attributes))
+    monkeypatch.setattr(ament_index_python.packages, "get_package_share_directory", lambda name: str(tmp_path))
+    source = (PACKAGE / "launch" / "lab.launch.py").read_text()
+    namespace: dict = {"__name__": "lab_launch"}
+    exec(compile(source, "lab.launch.py", "exec"), namespace)
+    return namespace, values
+
+
+@pytest.mark.parametrize("given", [{"task": "usb_plug"}, {"task": "cube_stack", "record": "true", "operator": "vr",
+                                                          "camera_processes": "3", "episodes": "2"},
+                                   {"task": "rect_stack", "operator": "keyboard"}])
+def test_the_launch_file_declares_bringups_arguments_and_starts_its_nodes(monkeypatch, tmp_path, given):
+    """lab.launch.py's arguments are BringupConfig's fields with their defaults (plus params_file), and
+    the nodes it starts are `vital_nodes.bringup.node_specs`' for the same arguments (less the
+    keyboard teleop, which needs a terminal of its own)."""
+    import dataclasses
+
+    from vital_nodes.bringup import BringupConfig, node_specs
+
+    namespace, values = _launch_file(monkeypatch, tmp_path)
+    description = namespace["generate_launch_description"]()
+    *arguments, graph = description.args[0]
+    declared = {a.args[0]: a.kwargs.get("default_value") for a in arguments}
+    fields = {f.name: f.default for f in dataclasses.fields(BringupConfig)}
+    assert set(declared) == set(fields) | {"params_file"}
+    for name, default in fields.items():
+        expected = None if default is dataclasses.MISSING else str(default).lower() if isinstance(default, bool) \
+            else str(default)
+        assert declared[name] == expected, name
+    assert declared["params_file"] == str(tmp_path / "config" / "lab.yaml")
+
+    values.update({name: value for name, value in declared.items() if value is not None}, **given)
+    actions = graph.kwargs["function"](context=None)
+    nodes = {a.kwargs["name"]: a for a in actions if "executable" in a.kwargs}
+    parse = {"str": str, "int": int, "bool": lambda text: text == "true"}  # the fields' annotations
+    config = BringupConfig(**{f.name: parse[f.type](values[f.name]) for f in dataclasses.fields(BringupConfig)})
+    specs = {spec.name: spec for key, spec in node_specs(config).items()
+             if not (key == "teleop" and config.operator == "keyboard")}
+    assert set(nodes) == set(specs)
+    for name, spec in specs.items():
+        assert nodes[name].kwargs["executable"] == spec.executable
+        assert nodes[name].kwargs["parameters"] == [values["params_file"], spec.params]
+    assert any("keyboard" in a.kwargs.get("msg", "") for a in actions) == (config.operator == "keyboard")

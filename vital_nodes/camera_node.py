@@ -11,9 +11,9 @@ from rclpy.node import Node
 
 from sim_bridge import LabConfig
 from sim_bridge.cameras import CAMERA_NAMES, intrinsics
-from vital import lab_messages as lm
-from vital import topics as t
-from vital.mirror import MirrorLab
+from vital.io import lab_messages as lm
+from vital.io import topics as t
+from sim_bridge.mirror import MirrorLab
 
 from .ros import raw_publisher, raw_subscription, run
 

@@ -14,8 +14,8 @@ from pathlib import Path
 
 from rclpy.node import Node
 
-from vital import messages as msg
-from vital import topics as t
+from vital.io import messages as msg
+from vital.io import topics as t
 
 from .ros import raw_subscription, run
 

@@ -8,7 +8,7 @@ or older than ``stale_after`` s the node holds the current pose, warns once, and
 data returns, re-planning from the fresh data (the policy is reset). ``~/reset``
 (std_srvs/Trigger) starts a new episode (clears ensembling / queues). A policy that executes
 queued chunks (DP: 8 of 20) plans the next one ``plan_ahead`` ticks before the queue runs out, on
-a worker thread, and skips the goals for the ticks that have passed (`vital.policies.chunking`),
+a worker thread, and skips the goals for the ticks that have passed (`vital.models.policies.chunking`),
 so that no tick waits for a whole re-plan; 0 re-plans in the tick that needs it, as `vital eval`
 does by default. ACT's temporal ensembling needs a chunk every tick and does not plan ahead.
 With ``observation_log`` (a folder), each policy step is saved there as step_NNNN.npz: what the
@@ -27,10 +27,10 @@ from std_srvs.srv import Trigger
 
 from sim_bridge import LabConfig
 from sim_bridge.lab import GRIPPER_MAX
-from vital import lab_messages as lm
-from vital import messages as msg
-from vital import topics as t
-from vital.train import load_policy
+from vital.io import lab_messages as lm
+from vital.io import messages as msg
+from vital.io import topics as t
+from vital.training.train import load_policy
 
 from .ros import now_ns, raw_publisher, raw_subscription, run
 

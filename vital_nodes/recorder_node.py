@@ -1,4 +1,4 @@
-"""recorder_node: one rosbag2 bag per episode under <out>/<task>/episode_NNNN, written by vital.bags.
+"""recorder_node: one rosbag2 bag per episode under <out>/<task>/episode_NNNN, written by vital.io.bags.
 
 Subscribes with raw=True and writes the CDR bytes it receives unchanged, stamped with the receive
 time (the node clock: /clock under use_sim_time). Start, stop and discard come from std_srvs/Trigger
@@ -8,7 +8,7 @@ services (/recorder/start, /recorder/stop, /recorder/discard) or from the teleop
 pressed on a new episode's first state can reach the recorder before that state does; a different
 task restarts the episode in that task's folder), else from the parameters; when the sim-only
 /sim/object_poses is among the recorded topics, that ground truth also names the task's objects in
-the order of their poses (``objects`` in custom_data, vital.topics.OBJECT_NAMES). A write error (a full
+the order of their poses (``objects`` in custom_data, vital.io.topics.OBJECT_NAMES). A write error (a full
 disk) ends the episode with an error; the finished episodes are separate files and stay intact.
 """
 
@@ -20,10 +20,10 @@ from pathlib import Path
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
-from vital import bags
-from vital import lab_messages as lm
-from vital import messages as msg
-from vital import topics as t
+from vital.io import bags
+from vital.io import lab_messages as lm
+from vital.io import messages as msg
+from vital.io import topics as t
 
 from .ros import now_ns, raw_publisher, raw_subscription, run
 

@@ -19,9 +19,9 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from std_srvs.srv import Trigger
 
-from vital import bags
-from vital import messages as msg
-from vital import topics as t
+from vital.io import bags
+from vital.io import messages as msg
+from vital.io import topics as t
 
 from .ros import raw_publisher, run
 

@@ -1,4 +1,4 @@
-"""What every node shares: QoS and message classes from vital.topics, raw publishers, and main()."""
+"""What every node shares: QoS and message classes from vital.io.topics, raw publishers, and main()."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from vital import topics
+from vital.io import topics
 
 _RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
 _DURABILITY = {"volatile": DurabilityPolicy.VOLATILE, "transient_local": DurabilityPolicy.TRANSIENT_LOCAL}
@@ -32,7 +32,7 @@ def message_class(msgtype: str):
 
 
 def raw_publisher(node: Node, topic: str):
-    """A publisher of ``topic``'s type that takes the CDR bytes built by vital.messages."""
+    """A publisher of ``topic``'s type that takes the CDR bytes built by vital.io.messages."""
     return node.create_publisher(message_class(topics.topic_type(topic)), topic, qos(topic))
 
 

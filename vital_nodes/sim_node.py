@@ -30,11 +30,11 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
-from sim_bridge import TASKS, Lab, LabConfig
+from sim_bridge import TASKS, Lab, LabConfig, RecordingEnd
 from sim_bridge.gelsight import make_pad
-from vital import lab_messages as lm
-from vital import messages as msg
-from vital import topics as t
+from vital.io import lab_messages as lm
+from vital.io import messages as msg
+from vital.io import topics as t
 
 from .ros import now_ns, raw_publisher, raw_subscription, run
 
@@ -145,7 +145,7 @@ class SimNode(Node):
         self.poses.clear()
         self.widths.clear()
         self.info = {"step": 0, "success": False, "unrecoverable": False, "done": False, "reason": ""}
-        self.outcome: dict | None = None  # the step's info that ended the task, success or not
+        self.end = RecordingEnd(self.lab.task)
         if not self.waiting_for:
             self._publish()
 
@@ -180,15 +180,9 @@ class SimNode(Node):
         if info["goal_clamped"]:
             self.get_logger().warning(f"goal {np.round(goal, 3).tolist()} outside the workspace, clamped to "
                                       f"{np.round(self.goal, 3).tolist()}", throttle_duration_sec=1.0)
-        if self.outcome is None and info["done"]:
-            self.outcome = info
+        if self.end.outcome is None and info["done"]:
             self.get_logger().info(f"episode {self.config.seed}: {info['reason']} at step {info['step']}")
-        if self.outcome is not None:
-            tail = self.lab.task.record_after_success if self.outcome["success"] else 0
-            done = info["step"] >= self.outcome["step"] + tail
-            self.info = {**info, **{k: self.outcome[k] for k in ("success", "unrecoverable", "reason")}, "done": done}
-        else:
-            self.info = info
+        self.info = self.end.update(info)
         self._publish()
         if self.info["done"]:
             self.get_logger().info(f"episode {self.config.seed} done after {self.info['step']} steps")

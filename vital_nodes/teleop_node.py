@@ -2,7 +2,7 @@
 
 ``operator``: scripted (default; fed the sim's ground truth, one goal per sim step), keyboard (in
 this terminal), or vr (a WebSocket server on ``vr_port`` that also serves a WebXR page; protocol in
-vital.teleop). The clutch
+vital_nodes.teleop). The clutch
 mapping turns controller motion into goals; the episode buttons go to /teleop/episode_event for the
 recorder. Keyboard and VR sample at ``rate_hz`` once the first EE pose has arrived.
 """
@@ -16,10 +16,10 @@ import tty
 
 from rclpy.node import Node
 
-from vital import lab_messages as lm
-from vital import messages as msg
-from vital import teleop
-from vital import topics as t
+from vital.io import lab_messages as lm
+from vital.io import messages as msg
+from vital_nodes import teleop
+from vital.io import topics as t
 
 from .ros import now_ns, raw_publisher, raw_subscription, run
 

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from vital.dataset import Preprocessing, load_episodes, split_episodes
-from vital.train import load_policy, windows
+from vital.data.dataset import Preprocessing, load_episodes, split_episodes
+from vital.training.train import load_policy, windows
 
 
 def main() -> None:

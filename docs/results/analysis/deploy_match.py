@@ -2,7 +2,7 @@
 the same seed rendered live.
 
 For each of the first N episodes: the lab is reset to the demo's task, seed and pad; the live
-images go through the JPEG round trip the recorder applies (`vital.messages.as_recorded`) and the
+images go through the JPEG round trip the recorder applies (`vital.io.messages.as_recorded`) and the
 dataset's resize; printed are the mean absolute pixel difference per camera, the EE state of both,
 and the last goal of the policy's chunk from each beside the demo's goal at that step
 (docs/results/recipe.md, "Why cell 1 misses").
@@ -17,9 +17,9 @@ import numpy as np
 import torch
 
 from sim_bridge import Lab, LabConfig
-from vital.dataset import Preprocessing, fit, load_episodes
-from vital.messages import as_recorded
-from vital.train import load_policy
+from vital.data.dataset import Preprocessing, fit, load_episodes
+from vital.io.messages import as_recorded
+from vital.training.train import load_policy
 
 
 def main() -> None:

@@ -5,7 +5,7 @@
 
 For each encoder set (a `vital pretrain` file, or ``none`` for the seeded random initialisation a
 policy would get), the cpu profile's ACT visuo-tactile policy computes its frozen features of every
-frame (`vital.feature_cache`, shared with training runs on cached features). A ridge regression
+frame (`vital.data.feature_cache`, shared with training runs on cached features). A ridge regression
 (scikit-learn, alpha chosen by cross-validation on the training episodes) then reads each object's
 position relative to the EE from one frame's features; reported on the validation episodes (the
 training run's own 80/20 split) as RMSE in mm per object and R^2. A cached-feature policy sees
@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 from sklearn.linear_model import RidgeCV
 
-from vital.dataset import Preprocessing, load_episodes, trim_idle_start
-from vital.train import make_config, setup
+from vital.data.dataset import Preprocessing, load_episodes, trim_idle_start
+from vital.training.train import make_config, setup
 
 
 def relative_positions(bags: Path, config, names: list[str]) -> tuple[dict, dict, tuple[str, ...]]:

@@ -15,8 +15,8 @@ import json
 
 import numpy as np
 
-from vital.evaluate import run_trial
-from vital.topics import OBJECT_NAMES
+from vital.eval.evaluate import run_trial
+from vital.io.topics import OBJECT_NAMES
 
 
 def seed_list(text: str) -> list[int]:

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from vital.dataset import Preprocessing, load_episodes
-from vital.train import make_config
+from vital.data.dataset import Preprocessing, load_episodes
+from vital.training.train import make_config
 
 CLOSED_BELOW = 0.01  # m: a goal width under this is a grasp (the operator opens to 25 mm, grasps with 0)
 CONTACT_DEPTH = 1.0  # px of gel indentation anywhere on the map

@@ -3,7 +3,7 @@ closed-loop trials.
 
 Reruns the evaluation trials of a grid cell that held the top block over the lower one (seeds,
 noise and pad from the cell's entry in the grid's RECORD, docs/results/<task>_<profile>.json;
-`vital.evaluate.run_trial`, with the cell's checkpoint from RUNS,
+`vital.eval.evaluate.run_trial`, with the cell's checkpoint from RUNS,
 so the same rollouts) and follows, at each step, where the top block is in the lower block's frame
 and whether the fingers hold it. For each trial it reports how long the block rested on the lower
 one, the widest goal sent while it was over it (the fingers let go only of a goal wider than the
@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from sim_bridge.tasks.base import tilt
-from vital.evaluate import run_trial
-from vital.reproduce import load_store
+from vital.eval.evaluate import run_trial
+from vital.eval.reproduce import load_store
 
 SETTLE = 10  # steps after a release at which the block's place is read
 

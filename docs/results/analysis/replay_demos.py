@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from sim_bridge import Lab, LabConfig
-from vital import bags
-from vital.dataset import Preprocessing, load_episode
-from vital.train import recorded_task
+from vital.io import bags
+from vital.data.dataset import Preprocessing, load_episode
+from vital.training.train import recorded_task
 
 
 def replay(episode, lab: Lab, task: str) -> dict:

@@ -14,7 +14,7 @@ import argparse
 
 import numpy as np
 
-from vital.evaluate import run_trial
+from vital.eval.evaluate import run_trial
 
 
 def mm(xyz) -> str:

@@ -14,7 +14,7 @@ import argparse
 import numpy as np
 
 from sim_bridge.tasks.base import tilt, upright_tilt
-from vital.evaluate import run_trial
+from vital.eval.evaluate import run_trial
 
 
 def main() -> None:

@@ -26,9 +26,9 @@ import numpy as np
 import torch
 
 from grasp_contact import CLOSED_BELOW, CONTACT_DEPTH  # this script's folder is on sys.path
-from vital.dataset import Preprocessing, load_episodes, split_episodes
-from vital.policies.act.modeling_act import TemporalEnsembler
-from vital.train import load_policy, windows
+from vital.data.dataset import Preprocessing, load_episodes, split_episodes
+from vital.models.policies.act.modeling_act import TemporalEnsembler
+from vital.training.train import load_policy, windows
 
 BEFORE, DURING = range(-3, 1), range(2, 6)  # frames relative to t*
 CELLS = ["act_vision_random", "act_vision_vital", "act_visuotactile_random", "act_visuotactile_vital",

@@ -1,6 +1,7 @@
 # Parameters of the lab's nodes, as lab.launch.py passes them (its launch arguments override the
-# episode, camera size and recorder settings). The values are the nodes' own defaults; copy this file
-# and pass it with `--ros-args --params-file FILE` (ros2 run) or `params_file:=FILE` (ros2 launch).
+# episode, camera size and recorder settings). The values shipped are the nodes' own defaults; copy
+# this file, change what you need and pass it with `--ros-args --params-file FILE` (ros2 run) or
+# `params_file:=FILE` (ros2 launch).
 sim_node:
   ros__parameters:
     task: usb_plug          # usb_plug | rect_stack | cube_stack

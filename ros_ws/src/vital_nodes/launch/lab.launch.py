@@ -4,8 +4,8 @@
         [out:=bags] [seed:=0] [pad:=train] [height:=240] [width:=320] [camera_processes:=2]
         [episodes:=0] [params_file:=<share>/config/lab.yaml]
 
-The launch arguments are the fields of vital.bringup.BringupConfig and the processes come from
-vital.bringup.node_specs, so both start the same graph; each node also gets params_file (node
+The launch arguments are the fields of vital_nodes.bringup.BringupConfig and the processes come from
+vital_nodes.bringup.node_specs, so both start the same graph; each node also gets params_file (node
 defaults, overridden by the launch arguments). ros2 launch gives nodes no terminal, so
 operator:=keyboard starts the graph without teleop: run the keyboard teleop in its own terminal with
 `ros2 run vital_nodes teleop_node --ros-args -p operator:=keyboard`.
@@ -20,7 +20,7 @@ from launch.actions import DeclareLaunchArgument, LogInfo, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from vital.bringup import BringupConfig, node_specs
+from vital_nodes.bringup import BringupConfig, node_specs
 
 FIELDS = dataclasses.fields(BringupConfig)
 

@@ -1,0 +1,61 @@
+"""`vital collect` (scripted episodes straight to bags) and `vital bags` (list and recover them)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from .common import camera_list, task_name
+
+
+def _cmd_collect(args: argparse.Namespace) -> int:
+    from ..io.collect import collect
+
+    results = collect(args.task, args.episodes, Path(args.out), first_seed=args.seed, pad=args.pad,
+                      height=args.height, width=args.width, cameras=args.cameras, dart_noise=args.dart_noise,
+                      workers=args.workers)
+    print(f"{args.task}: {sum(r['success'] for r in results)}/{len(results)} successful episodes under "
+          f"{Path(args.out) / args.task}")
+    return 0
+
+
+def _cmd_bags(args: argparse.Namespace) -> int:
+    from ..io import bags
+
+    found = bags.scan(Path(args.root))
+    for path in found["unfinished"]:
+        if not args.recover:
+            print(f"unfinished: {path} (cut short; --recover salvages the {bags.salvageable(path)} messages "
+                  f"of its complete chunks)")
+            continue
+        try:
+            print(f"recovered: {bags.recover(path)} ({bags.read_metadata(path)['message_count']} messages)")
+        except bags.IncompleteEpisode as error:
+            print(f"incomplete: {error}")
+    print(f"{len(found['finished'])} finished, {len(found['unfinished'])} unfinished episode bags under {args.root}")
+    return 0
+
+
+def add_commands(sub, bench_sub) -> None:
+    """collect and bags."""
+    collect = sub.add_parser("collect", help="scripted episodes straight to bags, without ROS")
+    collect.add_argument("--task", type=task_name, required=True)
+    collect.add_argument("--episodes", type=int, required=True)
+    collect.add_argument("--out", default="bags", help="bag root; episodes go to OUT/<task>/episode_NNNN (default: bags)")
+    collect.add_argument("--seed", type=int, default=0, help="seed of the first episode; then +1 each (default: 0)")
+    collect.add_argument("--pad", choices=("train", "test"), default="train", help="gel pad (default: train)")
+    collect.add_argument("--height", type=int, default=240)
+    collect.add_argument("--width", type=int, default=320)
+    collect.add_argument("--cameras", type=camera_list, default=None,
+                         help="comma-separated cameras to record, or 'none' for physics-only bags "
+                              "(for the state modality; default: all six)")
+    collect.add_argument("--dart-noise", type=float, default=0.0, metavar="M",
+                         help="DART corrective noise: std (m) on the executed goals, the operator's goal "
+                              "recorded as the label (default: 0, off)")
+    collect.add_argument("--workers", type=int, default=1,
+                         help="processes sharing the seeds; the episodes land in seed order (default: 1)")
+    collect.set_defaults(func=_cmd_collect)
+    bags = sub.add_parser("bags", help="list finished and unfinished episode bags; recover cut ones")
+    bags.add_argument("root", nargs="?", default="bags")
+    bags.add_argument("--recover", action="store_true", help="rewrite the complete chunks of cut episodes")
+    bags.set_defaults(func=_cmd_bags)

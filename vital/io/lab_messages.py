@@ -1,0 +1,115 @@
+"""The lab's observations and goals as (topic, CDR bytes) pairs, one function per publisher.
+
+The nodes (sim, cameras, GelSight, teleop) and ``vital collect`` call the same functions, so a bag
+recorded over DDS and one written in-process hold byte-for-byte the same kind of messages.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from . import messages as msg
+from . import topics as t
+
+
+def state_messages(ns: int, obs: dict) -> list[tuple[str, bytes]]:
+    """Joint states, EE pose (gripper held pointing down by the controller) and finger states."""
+    half = obs["gripper_width"] / 2
+    return [
+        (t.JOINT_STATES, msg.joint_state(ns, t.JOINT_NAMES, obs["joint_pos"], frame_id=t.BASE_FRAME)),
+        (t.EE_POSE, msg.pose_stamped(ns, t.WORLD_FRAME, obs["ee_pos"])),
+        (t.GRIPPER_STATES, msg.joint_state(ns, t.FINGER_NAMES, [half, half], frame_id=t.BASE_FRAME)),
+    ]
+
+
+def goal_messages(ns: int, goal) -> list[tuple[str, bytes]]:
+    """The goal state (x, y, z, gripper width) as an equilibrium pose and a width goal."""
+    return [(t.GOAL_POSE, msg.pose_stamped(ns, t.WORLD_FRAME, goal[:3])), (t.GOAL_WIDTH, msg.float64(goal[3]))]
+
+
+def goal_from_messages(pose, width: float) -> np.ndarray:
+    return np.array([*msg.pose_position(pose), width])
+
+
+def observation_from_messages(messages: dict, cameras: tuple[str, ...] = (), tactile: bool = False,
+                              objects: bool = False) -> dict:
+    """A policy's observation, as ``Lab.observe`` gives it, from deserialised messages keyed by topic:
+    "ee_pos" and "gripper_width" from the EE pose and finger states, "images" of ``cameras`` from
+    their JPEG streams, with ``tactile`` "tactile" from the strain map and with ``objects``
+    "objects" (N x 7) from the sim-only object poses."""
+    obs = {"ee_pos": msg.pose_position(messages[t.EE_POSE]),
+           "gripper_width": float(np.sum(messages[t.GRIPPER_STATES].position))}
+    if cameras:
+        obs["images"] = {c: msg.compressed_to_array(messages[t.camera_compressed(c)]) for c in cameras}
+    if tactile:
+        obs["tactile"] = msg.image_to_array(messages[t.TACTILE_STRAIN])
+    if objects:
+        obs["objects"] = msg.pose_array_to_array(messages[t.OBJECT_POSES])
+    return obs
+
+
+def object_array(task: str, objects: dict) -> np.ndarray:
+    """``Task.objects()`` as an N x 7 array (x, y, z, qw, qx, qy, qz) in the order of
+    ``topics.OBJECT_NAMES[task]``; a point (3 values) gets the identity orientation."""
+    try:
+        names = t.OBJECT_NAMES[task]
+    except KeyError:
+        raise ValueError(f"no object layout for task {task!r} in vital.io.topics.OBJECT_NAMES; "
+                         f"known: {', '.join(t.OBJECT_NAMES)}") from None
+    rows = []
+    for name in names:
+        value = np.asarray(objects[name], dtype=np.float64)
+        if value.shape == (3,):
+            value = np.concatenate([value, [1.0, 0.0, 0.0, 0.0]])
+        elif value.shape != (7,):
+            raise ValueError(f"{task} object {name!r}: expected a pose (7) or a point (3), got shape {value.shape}")
+        rows.append(value)
+    return np.stack(rows)
+
+
+def object_poses_message(ns: int, task: str, objects: dict) -> tuple[str, bytes]:
+    """The sim-only /sim/object_poses PoseArray (world frame) of ``Lab.privileged_state()["objects"]``."""
+    return t.OBJECT_POSES, msg.pose_array(ns, t.WORLD_FRAME, object_array(task, objects))
+
+
+def object_facts(task: str) -> dict:
+    """What a sim bag's ``custom_data`` says about its object poses: their names, in order."""
+    return {"objects": ",".join(t.OBJECT_NAMES[task])}
+
+
+def camera_messages(ns: int, camera: str, rgb: np.ndarray, k: np.ndarray, raw: bool = True) -> list[tuple[str, bytes]]:
+    """camera_info, JPEG ``image_raw/compressed`` and (``raw``) the rgb8 ``image_raw`` of one camera."""
+    frame = t.camera_frame(camera)
+    out = [(t.camera_info(camera), msg.camera_info(ns, frame, k, *rgb.shape[:2])),
+           (t.camera_compressed(camera), msg.compressed_image(ns, frame, rgb))]
+    if raw:
+        out.append((t.camera_image(camera), msg.image(ns, frame, rgb, "rgb8")))
+    return out
+
+
+def tactile_messages(ns: int, tactile: np.ndarray, preview: np.ndarray | None = None) -> list[tuple[str, bytes]]:
+    """The 32FC3 strain map and, when given, its rgb8 LAB preview."""
+    out = [(t.TACTILE_STRAIN, msg.image(ns, t.GELSIGHT_FRAME, tactile.astype(np.float32, copy=False), "32FC3"))]
+    if preview is not None:
+        out.append((t.TACTILE_PREVIEW, msg.image(ns, t.GELSIGHT_FRAME, preview, "rgb8")))
+    return out
+
+
+def physics_state_message(ns: int, state: np.ndarray, episode: dict) -> tuple[str, bytes]:
+    """``Lab.physics_state()`` for mirror labs. Float64MultiArray has no header, so its one layout
+    dimension is labelled with JSON of the stamp and the episode (task, seed, pad, step) that the
+    mirror must be reset to before it can load the state."""
+    label = json.dumps({"stamp_ns": ns, **episode})
+    dim = msg.TYPESTORE.types["std_msgs/msg/MultiArrayDimension"](label=label, size=len(state), stride=len(state))
+    layout = msg.TYPESTORE.types["std_msgs/msg/MultiArrayLayout"](dim=[dim], data_offset=0)
+    return t.PHYSICS_STATE, msg.serialize(msg.TYPESTORE.types["std_msgs/msg/Float64MultiArray"](
+        layout=layout, data=np.asarray(state, dtype=np.float64)))
+
+
+def parse_physics_state(data: bytes) -> tuple[int, dict, np.ndarray]:
+    """(stamp ns, episode dict, state vector) of a physics state message."""
+    message = msg.deserialize(data, t.TYPES[t.PHYSICS_STATE])
+    label = json.loads(message.layout.dim[0].label)
+    return label.pop("stamp_ns"), label, np.array(message.data)  # a writable copy: mj_setState needs one

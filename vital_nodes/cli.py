@@ -1,0 +1,53 @@
+"""The installed `vital` command: vital's commands (`vital.cli`) and the two that run the ROS graph,
+`vital bringup` and `vital bench graph` (`vital_nodes.bringup`, `vital_nodes.bench_graph`)."""
+
+from __future__ import annotations
+
+import argparse
+
+from vital.cli import main as vital_main
+from vital.cli.common import print_json, task_name
+
+
+def _cmd_bringup(args: argparse.Namespace) -> int:
+    from .bringup import BringupConfig, bringup
+
+    return bringup(BringupConfig(task=args.task, operator=args.operator, record=args.record, out=args.out,
+                                 seed=args.seed, pad=args.pad, height=args.height, width=args.width,
+                                 camera_processes=args.camera_processes, episodes=args.episodes))
+
+
+def _cmd_bench_graph(args: argparse.Namespace) -> int:
+    from .bench_graph import bench_graph
+
+    print_json(bench_graph(args.task, seconds=args.seconds, collect_episodes=args.collect_episodes,
+                            height=args.height, width=args.width))
+    return 0
+
+
+def add_commands(sub, bench_sub) -> None:
+    """bringup and bench graph: the commands that run the ROS graph."""
+    up = sub.add_parser("bringup", help="start the ROS 2 node graph as processes; Ctrl-C stops it")
+    up.add_argument("--task", type=task_name, required=True)
+    up.add_argument("--operator", choices=("scripted", "keyboard", "vr", "none"), default="scripted")
+    up.add_argument("--record", action="store_true", help="also start the recorder (bags under --out)")
+    up.add_argument("--out", default="bags")
+    up.add_argument("--seed", type=int, default=0)
+    up.add_argument("--pad", choices=("train", "test"), default="train")
+    up.add_argument("--height", type=int, default=240)
+    up.add_argument("--width", type=int, default=320)
+    up.add_argument("--camera-processes", type=int, default=2)
+    up.add_argument("--episodes", type=int, default=0, help="with --record: stop after this many (0: never)")
+    up.set_defaults(func=_cmd_bringup)
+    graph = bench_sub.add_parser("graph", help="the real-time ROS graph's rates and latencies, bag size, collect "
+                                               "throughput (one JSON object)")
+    graph.add_argument("--task", type=task_name, default="usb_plug")
+    graph.add_argument("--seconds", type=float, default=30.0, help="recording time measured (default: 30)")
+    graph.add_argument("--collect-episodes", type=int, default=3, help="vital collect episodes timed (default: 3)")
+    graph.add_argument("--height", type=int, default=240)
+    graph.add_argument("--width", type=int, default=320)
+    graph.set_defaults(func=_cmd_bench_graph)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return vital_main(argv, extra=(add_commands,))

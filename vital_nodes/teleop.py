@@ -1,0 +1,240 @@
+"""VR-style teleoperation without ROS: input sources behind one interface, and the clutch mapping.
+
+A source yields ``ControllerSample``s: the controller position (m), clutch (grip button), trigger
+(0 = open .. 1 = closed) and the episode buttons pressed since the last sample. ``Clutch`` turns
+them into goal states (x, y, z, gripper width): pressing the clutch anchors the controller to the
+current goal, moving it while held moves the goal by the same displacement (times ``scale``), and
+releasing it freezes the goal, so the operator can re-grip anywhere.
+
+VR WebSocket protocol (``VrSource``): the client sends one JSON text message per controller frame,
+
+    {"position": [x, y, z], "clutch": true, "trigger": 0.7, "buttons": ["a"]}
+
+position in metres in any fixed frame (x forward, y left, z up), trigger 0..1, buttons any of
+"start", "a" (success), "b" (failure), "discard", as pressed in that frame. WebXR gamepad buttons
+map as: 0 trigger, 1 grip = clutch, 4 A/X = "a", 5 B/Y = "b". The server answers each message
+with {"goal": [x, y, z, width], "engaged": bool}, or {"error": "..."} naming what is wrong with it.
+``python -m vital_nodes.teleop --vr-client URL`` is a test client that sends a short scripted motion. A plain
+HTTP GET of the same address serves a WebXR page (vital_nodes/webxr.html) that streams the right controller
+of a headset; WebXR needs HTTPS there, so give the server a certificate (``certfile``, ``keyfile``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import select
+import ssl
+import sys
+import threading
+from dataclasses import dataclass, field
+from http import HTTPStatus
+from pathlib import Path
+
+import numpy as np
+
+from sim_bridge.lab import GRIPPER_MAX
+from sim_bridge.operators import make_operator
+
+# buttons -> the episode event the recorder acts on
+EVENTS = {"start": "start", "a": "success", "b": "failure", "discard": "discard"}
+
+
+@dataclass
+class ControllerSample:
+    position: np.ndarray
+    clutch: bool
+    trigger: float
+    buttons: list[str] = field(default_factory=list)
+
+
+class Clutch:
+    """Controller samples -> goals. The goal only moves while the clutch is held."""
+
+    def __init__(self, start_goal, scale: float = 1.0) -> None:
+        self.goal = np.asarray(start_goal, dtype=float).copy()
+        self.scale = scale
+        self.anchor: tuple[np.ndarray, np.ndarray] | None = None  # (controller, goal) at engage
+
+    def update(self, sample: ControllerSample) -> np.ndarray:
+        position = np.asarray(sample.position, dtype=float)
+        if sample.clutch and self.anchor is None:
+            self.anchor = (position.copy(), self.goal[:3].copy())
+        elif not sample.clutch:
+            self.anchor = None
+        if self.anchor is not None:
+            controller0, goal0 = self.anchor
+            self.goal[:3] = goal0 + self.scale * (position - controller0)
+            self.goal[3] = (1.0 - float(np.clip(sample.trigger, 0.0, 1.0))) * GRIPPER_MAX
+        return self.goal.copy()
+
+
+class ScriptedSource:
+    """The scripted operator as a virtual controller held with the clutch down: its goal positions
+    are the controller positions, its gripper width the trigger; it presses "start" when an episode
+    begins and A / B when the ground truth says the episode ended in success / failure."""
+
+    def __init__(self) -> None:
+        self.operator = None
+        self.episode = None
+        self.reported = False
+        self.operator_steps = 0
+
+    def sample(self, truth: dict) -> ControllerSample:
+        episode = (truth["task"], truth["seed"], truth["pad"])
+        restarted = truth["step"] == 0 and self.operator_steps > 0  # same seed again
+        if episode != self.episode or restarted:
+            self.operator = make_operator(truth["task"], truth["seed"])
+            self.episode, self.reported, self.operator_steps = episode, False, 0
+            # first sample: the controller at the current goal, so the clutch anchors there
+            goal = truth["state"]["goal"]
+            return ControllerSample(np.asarray(goal[:3]), clutch=True, trigger=1.0 - goal[3] / GRIPPER_MAX,
+                                    buttons=["start"])
+        buttons = []
+        if truth["done"] and not self.reported:
+            buttons.append("a" if truth["success"] else "b")
+            self.reported = True
+        state = {k: np.asarray(v) if isinstance(v, list) else v for k, v in truth["state"].items()}
+        state["objects"] = {k: np.asarray(v) for k, v in truth["state"]["objects"].items()}
+        goal = self.operator.act(state)
+        self.operator_steps += 1
+        return ControllerSample(goal[:3], clutch=True, trigger=1.0 - goal[3] / GRIPPER_MAX, buttons=buttons)
+
+
+KEYS = {"w": (0, 1), "s": (0, -1), "a": (1, 1), "d": (1, -1), "r": (2, 1), "f": (2, -1)}
+KEY_HELP = ("keys: w/s x+-, a/d y+-, r/f z+-, space clutch, g gripper, 1 start, 2 success, "
+            "3 failure, 4 discard")
+
+
+class KeyboardSource:
+    """A terminal keyboard as a controller: keys move it in ``step`` metre increments, space toggles
+    the clutch, g toggles the trigger, 1-4 press start / success / failure / discard. ``stream``
+    (default stdin: a terminal in cbreak mode, or a pipe) is read through its file descriptor, so
+    every key typed since the last sample counts, however fast they came."""
+
+    def __init__(self, step: float = 0.005, stream=None) -> None:
+        self.step = step
+        self.fd = (stream or sys.stdin).fileno()
+        self.sample_ = ControllerSample(np.zeros(3), clutch=False, trigger=0.0)
+
+    def handle(self, key: str) -> None:
+        s = self.sample_
+        if key in KEYS:
+            axis, sign = KEYS[key]
+            s.position[axis] += sign * self.step
+        elif key == " ":
+            s.clutch = not s.clutch
+        elif key == "g":
+            s.trigger = 0.0 if s.trigger > 0.5 else 1.0
+        elif key in "1234":
+            s.buttons.append(["start", "a", "b", "discard"][int(key) - 1])
+
+    def sample(self, truth=None) -> ControllerSample:
+        while select.select([self.fd], [], [], 0.0)[0]:
+            keys = os.read(self.fd, 1024).decode(errors="ignore")
+            if not keys:
+                break  # end of input
+            for key in keys:
+                self.handle(key)
+        s = self.sample_
+        out = ControllerSample(s.position.copy(), s.clutch, s.trigger, s.buttons)
+        s.buttons = []
+        return out
+
+
+def parse_vr_message(text: str) -> ControllerSample:
+    """A ControllerSample from one VR JSON message, or ValueError naming what is wrong."""
+    try:
+        data = json.loads(text)
+        position = np.asarray(data["position"], dtype=float)
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as error:
+        raise ValueError(f"VR message must be JSON with a 3-number 'position': {error}") from None
+    if position.shape != (3,) or not np.all(np.isfinite(position)):
+        raise ValueError(f"VR message 'position' must be 3 finite numbers, got {data['position']!r}")
+    buttons = list(data.get("buttons", []))
+    unknown = sorted(set(buttons) - set(EVENTS))
+    if unknown:
+        raise ValueError(f"VR message has unknown buttons {unknown}; valid: {', '.join(EVENTS)}")
+    return ControllerSample(position, bool(data.get("clutch", False)), float(data.get("trigger", 0.0)), buttons)
+
+
+class VrSource:
+    """A VR controller streamed over a WebSocket (protocol in the module docstring), and the WebXR page
+    at the same address. The server runs in a thread; ``sample`` returns the latest pose with the
+    buttons pressed since the last call. With ``certfile`` (and ``keyfile``) it speaks HTTPS / WSS."""
+
+    PAGE = Path(__file__).with_name("webxr.html")
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 8765, certfile: str = "", keyfile: str = "") -> None:
+        from websockets.sync.server import serve
+
+        self.latest = ControllerSample(np.zeros(3), clutch=False, trigger=0.0)
+        self.buttons: queue.SimpleQueue[str] = queue.SimpleQueue()
+        self.goal = [0.0] * 4
+        self.engaged = False
+        context = None
+        if certfile:
+            context = ssl.create_default_context(ssl.Purpose.CLIENT_AUTH)
+            context.load_cert_chain(certfile, keyfile or None)
+        self.server = serve(self._client, host, port, ssl=context, process_request=self._page)
+        self.port = self.server.socket.getsockname()[1]
+        threading.Thread(target=self.server.serve_forever, daemon=True).start()
+
+    def _page(self, connection, request):
+        """The WebXR page for a plain HTTP request; None lets a WebSocket handshake through."""
+        if request.headers.get("Upgrade", "").lower() == "websocket":
+            return None
+        response = connection.respond(HTTPStatus.OK, self.PAGE.read_text())
+        del response.headers["Content-Type"]
+        response.headers["Content-Type"] = "text/html; charset=utf-8"
+        return response
+
+    def _client(self, websocket) -> None:
+        for text in websocket:
+            try:
+                sample = parse_vr_message(text)
+            except ValueError as error:
+                websocket.send(json.dumps({"error": str(error)}))
+                continue
+            for button in sample.buttons:
+                self.buttons.put(button)
+            self.latest = sample
+            websocket.send(json.dumps({"goal": list(self.goal), "engaged": self.engaged}))
+
+    def sample(self, truth=None) -> ControllerSample:
+        buttons = []
+        while not self.buttons.empty():
+            buttons.append(self.buttons.get())
+        s = self.latest
+        return ControllerSample(s.position.copy(), s.clutch, s.trigger, buttons)
+
+    def close(self) -> None:
+        self.server.shutdown()
+
+
+def vr_test_client(url: str, frames: int = 30, period: float = 0.1) -> list[dict]:
+    """Send a short motion: engage, move 3 cm along +x closing the gripper, press "a", release."""
+    import time
+
+    from websockets.sync.client import connect
+
+    replies = []
+    with connect(url) as websocket:
+        for i in range(frames):
+            message = {"position": [0.03 * i / frames, 0.0, 0.0], "clutch": i < frames - 1,
+                       "trigger": i / frames, "buttons": ["start"] if i == 0 else (["a"] if i == frames - 1 else [])}
+            websocket.send(json.dumps(message))
+            replies.append(json.loads(websocket.recv()))
+            time.sleep(period)
+    return replies
+
+
+if __name__ == "__main__":
+    import argparse
+
+    parser = argparse.ArgumentParser(description="VR teleop test client")
+    parser.add_argument("--vr-client", required=True, metavar="URL", help="e.g. ws://127.0.0.1:8765")
+    parser.add_argument("--frames", type=int, default=30)
+    args = parser.parse_args()
+    print(json.dumps(vr_test_client(args.vr_client, args.frames)[-1]))
