@@ -37,10 +37,18 @@ def layer(module: str) -> int | None:
     return None
 
 
+def import_source(node: ast.ImportFrom, module: str, path: Path) -> str:
+    """The absolute module a ``from ... import`` of ``module`` (the file ``path``) reads from."""
+    if not node.level:
+        return node.module or ""
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    base = package.split(".")[: len(package.split(".")) - node.level + 1]
+    return ".".join(base + ([node.module] if node.module else []))
+
+
 def imports(module: str, path: Path):
     """(imported project module, line, inside a function) for every import statement of the file."""
     tree = ast.parse(path.read_text())
-    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
     in_function = set()
     for node in ast.walk(tree):
         if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
@@ -49,11 +57,7 @@ def imports(module: str, path: Path):
         if isinstance(node, ast.Import):
             targets = [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = package.split(".")[: len(package.split(".")) - node.level + 1]
-                source = ".".join(base + ([node.module] if node.module else []))
-            else:
-                source = node.module or ""
+            source = import_source(node, module, path)
             # `from package import module` imports the module; `from module import name`, the module
             targets = [f"{source}.{a.name}" if f"{source}.{a.name}" in MODULES else source for a in node.names]
         else:
@@ -162,16 +166,10 @@ def test_every_name_imported_from_a_project_module_exists():
     for module, path in {**MODULES, **scripts}.items():
         if module.startswith("vital_nodes") and module != "vital_nodes.cli":
             continue  # the nodes import rclpy; their imports run in every node test
-        tree = ast.parse(path.read_text())
-        package = module if path.name == "__init__.py" else module.rpartition(".")[0]
-        for node in ast.walk(tree):
+        for node in ast.walk(ast.parse(path.read_text())):
             if not isinstance(node, ast.ImportFrom):
                 continue
-            if node.level:
-                base = package.split(".")[: len(package.split(".")) - node.level + 1]
-                source = ".".join(base + ([node.module] if node.module else []))
-            else:
-                source = node.module or ""
+            source = import_source(node, module, path)
             if source.split(".")[0] not in PACKAGES:
                 continue
             imported = importlib.import_module(source)
