@@ -87,7 +87,7 @@ WRITER_SCRIPT = textwrap.dedent("""
     from pathlib import Path
     sys.path.insert(0, {tests!r})
     from test_bags import write_steps
-    from vital import bags
+    from vital.io import bags
     writer = bags.EpisodeWriter(Path({path!r}), {{"task": "usb_plug", "seed": 9}})
     write_steps(writer, 35, tactile=False)
     print("written", flush=True)
