@@ -217,9 +217,10 @@ class Lab:
     # --- state ---------------------------------------------------------------------------------
 
     def observe(self) -> dict:
-        """Observation: camera images, EE position and orientation (w, x, y, z), gripper width, joint
-        positions, and the GelSight
-        map (240 x 320 x 3 float32: depth, strain_x, strain_y in px; None with tactile off)."""
+        """Observation: camera images, EE position and orientation (w, x, y, z), gripper width, the
+        arm's joint positions, velocities and motor torques, the two fingers' positions and
+        velocities, and the GelSight map (240 x 320 x 3 float32: depth, strain_x, strain_y in px;
+        None with tactile off)."""
         d = self.data
         return {
             "images": self.cameras.render_all(d) if self.config.render else {},
@@ -227,6 +228,10 @@ class Lab:
             "ee_quat": self._tcp_quat(),
             "gripper_width": float(d.qpos[self.fingers].sum()),
             "joint_pos": d.qpos[:7].copy(),
+            "joint_vel": d.qvel[:7].copy(),
+            "joint_effort": d.qfrc_actuator[:7].copy(),  # the arm's joints are dofs 0-6 (CartesianImpedance)
+            "finger_pos": d.qpos[self.fingers].copy(),
+            "finger_vel": d.qvel[self.finger_dofs].copy(),
             "tactile": self.tactile,
             "time": float(d.time),
         }
@@ -289,6 +294,7 @@ class Lab:
         self.tcp = model.site("tcp").id
         self.gripper = model.actuator("gripper").id
         self.fingers = [model.joint(j).qposadr[0] for j in ("finger_left", "finger_right")]
+        self.finger_dofs = [model.joint(j).dofadr[0] for j in ("finger_left", "finger_right")]
         self.ticks_per_step = round(1.0 / (model.opt.timestep * self.config.control_hz))
         return _Bench(model, data, task, CartesianImpedance(model, data, self.config.gains),
                       CameraRig(model, self.config.height, self.config.width, self.config.cameras),

@@ -25,13 +25,15 @@ def kill_leftovers() -> None:
             proc.communicate()
 
 
-def node(module, *params, name=None, **kwargs):
-    """``python -m vital_nodes.<module> --ros-args -p ... [-r __node:=name]``."""
+def node(module, *params, name=None, ns=None, **kwargs):
+    """``python -m vital_nodes.<module> --ros-args -p ... [-r __node:=name] [-r __ns:=ns]``."""
     args = [sys.executable, "-m", f"vital_nodes.{module}", "--ros-args"]
     for p in params:
         args += ["-p", p]
     if name:
         args += ["-r", f"__node:={name}"]
+    if ns:
+        args += ["-r", f"__ns:={ns}"]
     return start(args, **kwargs)
 
 
@@ -48,27 +50,41 @@ def wait_matched(out, timeout: float = 60.0) -> None:
     wait_for(Path(f"{out}.matched").exists, timeout, "the monitor to discover a publisher on each topic")
 
 
-def trigger(service: str, timeout: float = 60.0) -> str:
-    """Call a std_srvs/Trigger service from this process (in an rclpy context of its own); its message."""
+def call(service: str, srv_type, request, timeout: float = 60.0):
+    """Call ``service`` from this process (in an rclpy context of its own); its response, which
+    must report success."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
-    from std_srvs.srv import Trigger
 
     context = rclpy.Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     try:
-        caller = rclpy.create_node("test_trigger", context=context)
-        client = caller.create_client(Trigger, service)
+        caller = rclpy.create_node("test_caller", context=context)
+        client = caller.create_client(srv_type, service)
         assert client.wait_for_service(timeout_sec=timeout), f"no {service} service within {timeout} s"
-        future = client.call_async(Trigger.Request())
+        future = client.call_async(request)
         rclpy.spin_until_future_complete(caller, future, SingleThreadedExecutor(context=context), timeout)
         response = future.result()
         assert response is not None and response.success, f"{service} failed: {response}"
         caller.destroy_node()
-        return response.message
+        return response
     finally:
         rclpy.shutdown(context=context)
+
+
+def trigger(service: str, timeout: float = 60.0) -> str:
+    """Call a std_srvs/Trigger service; its message."""
+    from std_srvs.srv import Trigger
+
+    return call(service, Trigger, Trigger.Request(), timeout).message
+
+
+def set_bool(service: str, value: bool, timeout: float = 60.0) -> str:
+    """Call a std_srvs/SetBool service; its message."""
+    from std_srvs.srv import SetBool
+
+    return call(service, SetBool, SetBool.Request(data=value), timeout).message
 
 
 def wait_for(predicate, timeout, what):

@@ -27,7 +27,9 @@ def write_steps(writer, steps, first=0, tactile=True):
     rng = np.random.default_rng(first)
     for i in range(first, first + steps):
         ns = 1_700_000_000_000_000_000 + i * 100_000_000
-        obs = {"joint_pos": np.zeros(7), "ee_pos": np.array([0.5, 0.0, 0.2]), "gripper_width": 0.08}
+        obs = {"joint_pos": np.zeros(7), "joint_vel": np.zeros(7), "joint_effort": np.zeros(7),
+               "ee_pos": np.array([0.5, 0.0, 0.2]), "ee_quat": np.array([0.0, 1.0, 0.0, 0.0]),
+               "finger_pos": np.array([0.04, 0.04]), "finger_vel": np.zeros(2), "gripper_width": 0.08}
         pairs = lm.state_messages(ns, obs) + lm.goal_messages(ns, [0.5, 0.0, 0.2, 0.04])
         pairs += lm.camera_messages(ns, "top", rng.integers(0, 255, (24, 32, 3), dtype=np.uint8), np.eye(3), raw=False)
         if tactile:
@@ -266,3 +268,39 @@ def test_a_bad_workspace_corner_is_one_line_error(capsys):
     with pytest.raises(SystemExit):
         main(["bench", "workspace", "--high", "0.6,nan,0.4"])
     assert "expected x,y,z in metres, got '0.6,nan,0.4'" in capsys.readouterr().err
+
+
+def test_state_is_the_true_state_and_goals_are_stamped(small_bags):
+    """The EE pose carries the TCP's orientation, joint states their velocities and motor torques,
+    and the gripper goal a header stamped like the pose goal it goes with."""
+    from sim_bridge import Lab, LabConfig
+
+    episode = sorted((small_bags / "usb_plug").glob("episode_*"))[0]
+    poses = [m for _, _, m in bags.read_messages(episode, [t.EE_POSE])]
+    joints = [m for _, _, m in bags.read_messages(episode, [t.JOINT_STATES])]
+    fingers = [m for _, _, m in bags.read_messages(episode, [t.GRIPPER_STATES])]
+    with Lab(LabConfig(render=False, tactile=False)) as lab:
+        first = lab.reset("usb_plug", int(bags.read_metadata(episode)["custom_data"]["seed"]))
+    q = poses[0].pose.orientation
+    np.testing.assert_allclose([q.w, q.x, q.y, q.z], first["ee_quat"], atol=1e-9)
+    quats = np.array([[m.pose.orientation.w, m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z]
+                      for m in poses])
+    np.testing.assert_allclose(np.linalg.norm(quats, axis=1), 1.0, atol=1e-9)
+    assert np.ptp(quats, axis=0).max() > 1e-4  # the real orientation, which the controller only holds near down
+    assert all(len(m.velocity) == len(m.effort) == 7 for m in joints)
+    assert np.abs([m.velocity for m in joints]).max() > 0.01 and np.abs([m.effort for m in joints]).max() > 1.0
+    assert all(len(m.velocity) == 2 for m in fingers)
+    np.testing.assert_allclose(np.sum(fingers[0].position), first["gripper_width"], atol=1e-12)
+
+    goal_poses = [msg.stamp_ns(m.header) for _, _, m in bags.read_messages(episode, [t.GOAL_POSE])]
+    widths = [m for _, _, m in bags.read_messages(episode, [t.GOAL_WIDTH])]
+    assert [msg.stamp_ns(m.header) for m in widths] == goal_poses
+    assert all(m.header.frame_id == t.BASE_FRAME and tuple(m.name) == t.FINGER_NAMES for m in widths)
+    width = [lm.width_from_goal(m) for m in widths]
+    assert min(width) < 0.01 < max(width)  # the fingers close on the plug in the episode
+
+
+def test_a_malformed_gripper_goal_is_named():
+    bad = msg.deserialize(msg.joint_state(0, ["panda_finger_joint1"], [0.02]), t.TYPES[t.GOAL_WIDTH])
+    with pytest.raises(ValueError, match="a gripper goal names panda_finger_joint1, panda_finger_joint2"):
+        lm.width_from_goal(bad)

@@ -34,7 +34,7 @@ def test_policy_node_publishes_the_in_process_policys_goals_for_the_same_observa
     trigger(t.RECORDER_START)
     steps_dir = tmp_path / "steps"
     policy_node = node("policy_node", f"policy:={checkpoint}", "noise_std:=0.0", "seed:=5", "plan_ahead:=2",
-                       f"observation_log:={steps_dir}")
+                       "autostart:=true", f"observation_log:={steps_dir}")
     wait_for(lambda: len(list(steps_dir.glob("step_*.npz"))) >= STEPS, 120, f"{STEPS} policy steps")
     stop(policy_node)
     stop(recorder, cameras, gelsight, sim)

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 
-from ros_procs import monitor, node, stop, wait_for
+from ros_procs import monitor, node, set_bool, stop, wait_for
 from vital.io import topics as t
 
 CAMERAS = ("camera_node", "cameras:=['wrist','front']", "height:=48", "width:=64")
@@ -24,6 +24,11 @@ def test_policy_drives_the_arm_holds_without_a_camera_and_resumes(tiny_act, tmp_
     threading.Thread(target=lambda: log.extend(iter(policy.stdout.readline, "")), daemon=True).start()
     said = lambda text: lambda: any(text in line for line in log)  # noqa: E731
 
+    # it starts disabled: nothing is commanded, however live the sensors, until ~/enable
+    wait_for(said("disabled: commanding nothing until /policy_node/enable"), 60, "policy_node to start disabled")
+    time.sleep(3.0)
+    enabled_ns = time.time_ns()
+    assert set_bool("/policy_node/enable", True) == "enabled: the policy commands the arm"
     wait_for(said("resuming the policy"), 60, "policy_node to drive once every stream arrives")
     assert said("act (visuotactile, ensembling=newest ensemble_k=0.01)")()  # a deployment setting from its parameter
     time.sleep(3.0)
@@ -35,6 +40,9 @@ def test_policy_drives_the_arm_holds_without_a_camera_and_resumes(tiny_act, tmp_
     wait_for(lambda: any("resuming the policy" in line for line in log[held_at:]), 60,
              "policy_node to resume when the cameras are back")
     time.sleep(2.0)
+    assert set_bool("/policy_node/enable", False) == "disabled: holding the arm's pose, commanding nothing"
+    disabled_ns = time.time_ns()
+    time.sleep(2.0)
     probe.send_signal(signal.SIGINT)
     probe.wait(15)
     policy.send_signal(signal.SIGINT)
@@ -42,6 +50,8 @@ def test_policy_drives_the_arm_holds_without_a_camera_and_resumes(tiny_act, tmp_
     stop(cameras, gelsight, sim)
 
     seen = json.loads(out.read_text())
+    received = np.array([m["received_ns"] for m in seen[t.GOAL_POSE]])
+    assert received.min() > enabled_ns and received.max() < disabled_ns + 500_000_000  # nothing while disabled
     goals = np.array([m["position"] for m in seen[t.GOAL_POSE]])
     poses = np.array([m["position"] for m in seen[t.EE_POSE]])
     assert len(goals) > 40 and np.all(np.isfinite(goals))

@@ -4,6 +4,7 @@ import json
 import shutil
 import signal
 import subprocess
+import threading
 import time
 import urllib.request
 
@@ -164,6 +165,35 @@ def press_until(teleop, key: str, predicate, timeout: float, what: str) -> None:
     wait_for(pressed, timeout, what)
 
 
+def test_two_labs_in_two_namespaces_on_one_domain_do_not_cross_talk(tmp_path):
+    """A cube_stack lab under /lab1 and a usb_plug lab under /lab2 (sim, scripted teleop, recorder
+    each, pushed into the namespace with __ns): each recorder records its own lab's episode only,
+    under the root topic names."""
+    labs = {"/lab1": "cube_stack", "/lab2": "usb_plug"}
+    procs = []
+    for ns, task in labs.items():
+        out = tmp_path / ns.strip("/")
+        procs += [node("recorder_node", f"out:={out}", topics_param(STATE_AND_GOALS), ns=ns),
+                  node("teleop_node", ns=ns),
+                  node("sim_node", f"task:={task}", "wait_for_nodes:=['recorder_node','teleop_node']", ns=ns)]
+    for ns, task in labs.items():
+        wait_for(lambda: list((tmp_path / ns.strip("/")).glob(f"{task}/episode_0000/*.mcap")), 60,
+                 f"the recorder in {ns} to start a {task} episode")
+    time.sleep(4.0)
+    stop(*procs)
+    for ns, task in labs.items():
+        episodes = sorted((tmp_path / ns.strip("/")).glob("*/episode_*"))
+        assert episodes == [tmp_path / ns.strip("/") / task / "episode_0000"], (ns, episodes)
+        meta = bags.read_metadata(episodes[0])
+        assert meta["custom_data"]["task"] == task
+        assert {x["topic_metadata"]["name"] for x in meta["topics_with_message_count"]} == set(STATE_AND_GOALS)
+        stamps = np.array([msg.stamp_ns(m.header) for _, _, m in bags.read_messages(episodes[0], [t.JOINT_STATES])])
+        # one sim's 10 Hz states: two sims' streams interleaved would halve the spacing somewhere
+        assert len(stamps) > 20 and np.diff(stamps).min() > 50_000_000, np.diff(stamps).min()
+        goals = [m for _, _, m in bags.read_messages(episodes[0], [t.GOAL_POSE])]
+        assert abs(len(goals) - len(stamps)) <= 3, (len(goals), len(stamps))
+
+
 def test_scripted_episode_through_dds_reaches_success_in_lockstep(tmp_path):
     """sim in lockstep with /clock + scripted teleop + recorder on sim time: a whole cube_stack episode,
     going on past the success until the hand has let go, as `vital collect`'s demos do."""
@@ -180,7 +210,7 @@ def test_scripted_episode_through_dds_reaches_success_in_lockstep(tmp_path):
     states = [m for _, _, m in bags.read_messages(episode, [t.JOINT_STATES])]
     stamps = np.array([msg.stamp_ns(m.header) for m in states])
     assert len(states) > 50 and np.all(np.diff(stamps) == 100_000_000)  # one state per 100 ms sim step
-    widths = np.array([m.data for _, _, m in bags.read_messages(episode, [t.GOAL_WIDTH])])
+    widths = np.array([lm.width_from_goal(m) for _, _, m in bags.read_messages(episode, [t.GOAL_WIDTH])])
     last_closed = np.flatnonzero(widths < 0.01)[-1]  # grasped, then let go for the task's tail and more
     assert len(widths) - 1 - last_closed > CubeStack.record_after_success, widths[last_closed:]
 
@@ -192,10 +222,18 @@ def test_goals_replay_resets_the_sim_and_re_executes_the_episode(tmp_path):
     assert result["success"]
     # the wrong episode on purpose; a long goal_timeout, so that no step holds for want of a goal under load
     sim = node("sim_node", "task:=usb_plug", "seed:=7", "real_time:=false", "goal_timeout:=10.0")
+    sim_lines: list[str] = []
+    reader = threading.Thread(target=lambda: sim_lines.extend(iter(sim.stdout.readline, "")), daemon=True)
+    reader.start()
     replay = node("replay_node", f"bag:={result['path']}", "mode:=goals", "rate:=4.0")
     assert replay.wait(90) == 0, replay.stdout.read()
     assert "reset to cube_stack seed 0" in replay.stdout.read()
-    sim_log = stop(sim)[0]
+    # the goals are queued in DDS (depth 100): a loaded sim may still be stepping through them
+    wait_for(lambda: any("episode 0 done after" in line for line in sim_lines), 60, "the sim to finish the episode")
+    sim.send_signal(signal.SIGINT)
+    assert sim.wait(15) == 0
+    reader.join(10)
+    sim_log = "".join(sim_lines)
     # lockstep: one step per recorded goal, so the re-execution succeeds where the recording did and
     # goes on as long as the recording went on past its success
     assert result["steps"] > result["outcome_step"]
@@ -227,7 +265,7 @@ def test_keyboard_teleop_drives_the_recorder_and_kill_9_keeps_finished_episodes(
     meta = bags.read_metadata(first)
     assert meta["custom_data"]["success"] == "True" and meta["custom_data"]["operator"] == "keyboard"
     goals = [msg.pose_position(m)[0] for _, _, m in bags.read_messages(first, [t.GOAL_POSE])]
-    widths = [m.data for _, _, m in bags.read_messages(first, [t.GOAL_WIDTH])]
+    widths = [lm.width_from_goal(m) for _, _, m in bags.read_messages(first, [t.GOAL_WIDTH])]
     assert np.isclose(max(goals) - min(goals), 0.015) and widths[0] == 0.08 and widths[-1] == 0.0
     ee = [msg.pose_position(m)[0] for _, _, m in bags.read_messages(first, [t.EE_POSE])]
     assert ee[-1] - ee[0] > 0.01  # the arm followed

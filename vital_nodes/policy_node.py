@@ -6,7 +6,11 @@ teleop_node. Goals get optional Gaussian noise (``noise_std``, m; the paper's ev
 are clamped to the workspace and gripper range, and are never NaN. When a needed stream is missing
 or older than ``stale_after`` s the node holds the current pose, warns once, and resumes when the
 data returns, re-planning from the fresh data (the policy is reset). ``~/reset``
-(std_srvs/Trigger) starts a new episode (clears ensembling / queues). A policy that executes
+(std_srvs/Trigger) starts a new episode (clears ensembling / queues).
+
+The node starts disabled and commands nothing until ``~/enable`` (std_srvs/SetBool) is called with
+true, or ``autostart:=true`` (scripts, tests); enabling starts the policy afresh, and disabling
+sends one goal at the arm's current pose (the controller holds it) and then nothing. A policy that executes
 queued chunks (DP: 8 of 20) plans the next one ``plan_ahead`` ticks before the queue runs out, on
 a worker thread, and skips the goals for the ticks that have passed (`vital.models.policies.chunking`),
 so that no tick waits for a whole re-plan; 0 re-plans in the tick that needs it, as `vital eval`
@@ -23,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from rclpy.node import Node
-from std_srvs.srv import Trigger
+from std_srvs.srv import SetBool, Trigger
 
 from sim_bridge import LabConfig
 from sim_bridge.lab import GRIPPER_MAX
@@ -48,6 +52,7 @@ class PolicyNode(Node):
         self.declare_parameter("observation_log", "")
         self.declare_parameter("device", "auto")  # auto|cpu|cuda|cuda:N; auto = CUDA when available
         self.declare_parameter("overrides", [""])  # key=value deployment settings, as `vital eval --set`
+        self.declare_parameter("autostart", False)  # command the arm from the start, without ~/enable
         p = lambda name: self.get_parameter(name).value  # noqa: E731
         if not p("policy"):
             raise ValueError("policy_node: the policy parameter (a `vital train` checkpoint) is required")
@@ -84,12 +89,17 @@ class PolicyNode(Node):
             raw_subscription(self, topic, lambda data, topic=topic: self._on_message(topic, data))
         self.out = {topic: raw_publisher(self, topic) for topic in (t.GOAL_POSE, t.GOAL_WIDTH)}
         self.create_service(Trigger, "~/reset", self._on_reset)
+        self.create_service(SetBool, "~/enable", self._on_enable)
+        self.enabled = p("autostart")
         self.holding, self._reported = True, []  # hold until every stream has arrived
         self.create_timer(1.0 / p("rate_hz"), self._step)
         ahead = f", planning {p('plan_ahead')} ticks ahead" if self.policy.chunks is not None else ""
         settings = " ".join(f"{k}={getattr(cfg, k)}" for k in cfg.DEPLOYMENT_FIELDS)
         self.get_logger().info(f"{self.policy.name} ({cfg.modality}, {settings}) from {p('policy')} on "
                                f"{self.policy.device}, noise {self.noise_std} m{ahead}, listening to {len(streams)} streams")
+        if not self.enabled:
+            self.get_logger().info(f"disabled: commanding nothing until {self.resolve_service_name('~/enable')} "
+                                   f"(std_srvs/SetBool) is called with true")
 
     def _on_message(self, topic: str, data: bytes) -> None:
         self.latest[topic] = (time.monotonic(), msg.deserialize(data, t.TYPES[topic]))
@@ -97,6 +107,21 @@ class PolicyNode(Node):
     def _on_reset(self, request, response):
         self._reset_policy()
         response.success, response.message = True, "policy reset for a new episode"
+        return response
+
+    def _on_enable(self, request, response):
+        if request.data and not self.enabled:
+            self.enabled, self.holding = True, True  # the next tick starts the policy afresh
+            response.message = "enabled: the policy commands the arm"
+        elif not request.data and self.enabled:
+            self.enabled = False
+            if t.EE_POSE in self.latest and t.GRIPPER_STATES in self.latest:
+                self._publish(self._observation_state())  # hold where the arm is
+            response.message = "disabled: holding the arm's pose, commanding nothing"
+        else:
+            response.message = f"already {'enabled' if self.enabled else 'disabled'}"
+        self.get_logger().info(response.message)
+        response.success = True
         return response
 
     def _reset_policy(self) -> None:
@@ -115,6 +140,8 @@ class PolicyNode(Node):
                                             cfg.objects)
 
     def _step(self) -> None:
+        if not self.enabled:
+            return
         missing = self._missing()
         if missing:
             if t.EE_POSE in self.latest and t.GRIPPER_STATES in self.latest:

@@ -25,7 +25,7 @@ from vital.io import lab_messages as lm
 from vital.io import messages as msg
 from vital.io import topics as t
 
-from .ros import now_ns, raw_publisher, raw_subscription, run
+from .ros import now_ns, raw_publisher, raw_subscription, relative, run
 
 
 class RecorderNode(Node):
@@ -56,7 +56,7 @@ class RecorderNode(Node):
         self.status = raw_publisher(self, t.RECORDER_STATUS)
         for name, handler in ((t.RECORDER_START, self.start), (t.RECORDER_STOP, self.stop),
                               (t.RECORDER_DISCARD, self.discard)):
-            self.create_service(Trigger, name, lambda request, response, handler=handler: self._serve(handler, response))
+            self.create_service(Trigger, relative(name), lambda request, response, handler=handler: self._serve(handler, response))
         self._publish_status("idle")
 
     def _serve(self, handler, response):

@@ -23,7 +23,7 @@ from vital.io import bags
 from vital.io import messages as msg
 from vital.io import topics as t
 
-from .ros import raw_publisher, run
+from .ros import raw_publisher, relative, run
 
 MODES = {"topics": None, "goals": (t.GOAL_POSE, t.GOAL_WIDTH)}
 
@@ -72,7 +72,7 @@ class ReplayNode(Node):
         except (KeyError, ValueError) as error:
             raise ValueError(f"replay_node: bag custom_data lacks a task and integer seed ({error})") from None
         params = AsyncParameterClient(self, sim_node)
-        reset = self.create_client(Trigger, t.RESET_SERVICE)
+        reset = self.create_client(Trigger, relative(t.RESET_SERVICE))
         if not (params.wait_for_services(timeout_sec=wait) and reset.wait_for_service(timeout_sec=wait)):
             raise ValueError(f"replay_node: no {sim_node} with {t.RESET_SERVICE} answered within {wait} s")
         self._wait_for_subscribers(1, wait, sim_node)  # the first goal must reach the sim, which waits for it

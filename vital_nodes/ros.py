@@ -31,14 +31,23 @@ def message_class(msgtype: str):
     return getattr(importlib.import_module(f"{package}.{kind}"), name)
 
 
+def relative(name: str) -> str:
+    """A topic or service of vital.io.topics as nodes use it: relative, so that the node's namespace
+    (``--ros-args -r __ns:=/lab2``) prefixes it as a driver's topics are, and remapping works. Bags
+    keep the names of vital.io.topics, whatever namespace recorded them. /clock stays absolute:
+    use_sim_time listens there."""
+    return name if name in topics.ABSOLUTE_NAMES else name.lstrip("/")
+
+
 def raw_publisher(node: Node, topic: str):
     """A publisher of ``topic``'s type that takes the CDR bytes built by vital.io.messages."""
-    return node.create_publisher(message_class(topics.topic_type(topic)), topic, qos(topic))
+    return node.create_publisher(message_class(topics.topic_type(topic)), relative(topic), qos(topic))
 
 
 def raw_subscription(node: Node, topic: str, callback):
     """``callback(data: bytes)`` with each message's CDR bytes, unchanged."""
-    return node.create_subscription(message_class(topics.topic_type(topic)), topic, callback, qos(topic), raw=True)
+    return node.create_subscription(message_class(topics.topic_type(topic)), relative(topic), callback, qos(topic),
+                                    raw=True)
 
 
 def now_ns(node: Node) -> int:

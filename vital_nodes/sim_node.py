@@ -36,7 +36,7 @@ from vital.io import lab_messages as lm
 from vital.io import messages as msg
 from vital.io import topics as t
 
-from .ros import now_ns, raw_publisher, raw_subscription, run
+from .ros import now_ns, raw_publisher, raw_subscription, relative, run
 
 STEP_NS = 100_000_000
 
@@ -92,7 +92,7 @@ class SimNode(Node):
         self.widths: deque[float] = deque(maxlen=queue)
         raw_subscription(self, t.GOAL_POSE, self._on_goal_pose)
         raw_subscription(self, t.GOAL_WIDTH, self._on_goal_width)
-        self.create_service(Trigger, t.RESET_SERVICE, self._on_reset)
+        self.create_service(Trigger, relative(t.RESET_SERVICE), self._on_reset)
         self.sim_ns = 0
         self.waiting_for = {name for name in p("wait_for_nodes") if name}
         self._reset()
@@ -120,7 +120,11 @@ class SimNode(Node):
         self._step_if_lockstep_goal()
 
     def _on_goal_width(self, data: bytes) -> None:
-        self.widths.append(msg.deserialize(data, t.TYPES[t.GOAL_WIDTH]).data)
+        try:
+            self.widths.append(lm.width_from_goal(msg.deserialize(data, t.TYPES[t.GOAL_WIDTH])))
+        except ValueError as error:
+            self.get_logger().warning(f"{t.GOAL_WIDTH}: ignored: {error}", throttle_duration_sec=1.0)
+            return
         self._step_if_lockstep_goal()
 
     def _step_if_lockstep_goal(self) -> None:
@@ -150,7 +154,8 @@ class SimNode(Node):
             self._publish()
 
     def _publish_once_subscribed(self) -> None:
-        subscribed = {info.node_name for topic in self.out for info in self.get_subscriptions_info_by_topic(topic)}
+        subscribed = {info.node_name for publisher in self.out.values()
+                      for info in self.get_subscriptions_info_by_topic(publisher.topic_name)}
         self.waiting_for -= subscribed
         if self.waiting_for:
             self.get_logger().info(f"waiting for {', '.join(sorted(self.waiting_for))} to subscribe",

@@ -32,6 +32,7 @@ import cv2
 import numpy as np
 
 from ..io import bags
+from ..io import lab_messages as lm
 from ..io import messages as msg
 from ..io import topics as t
 from .features import CAMERA_NAMES
@@ -201,26 +202,20 @@ def decode_bag(path: Path, prep: Preprocessing) -> dict[str, np.ndarray]:
 
 
 def _goals(streams: dict, steps: np.ndarray, state: np.ndarray) -> np.ndarray:
-    """Goal of each step: the latest goal pose sent before the next step, with its width."""
-    poses = streams[t.GOAL_POSE]
-    widths = streams[t.GOAL_WIDTH]
-    goal = state.copy()  # before any goal arrives the arm holds where it is
-    if not poses:
-        return goal
-    pose_stamps = np.array([msg.stamp_ns(m.header) for _, m in poses])
-    order = np.argsort(pose_stamps, kind="stable")
-    pose_stamps = pose_stamps[order]
-    # a width goal has no header: pair it with the pose sent closest to it
-    width_log = np.array([log for log, _ in widths]) if widths else np.zeros(0)
+    """Goal of each step: the latest goal pose and the latest width goal stamped before the next step
+    (each holds until a newer one; before the first the arm holds where it is)."""
+    goal = state.copy()
     next_step = np.append(steps[1:], np.iinfo(np.int64).max)
-    index = np.searchsorted(pose_stamps, next_step, side="left") - 1
-    for i, k in enumerate(index):
-        if k < 0:
+    for topic, columns, value in ((t.GOAL_POSE, slice(0, 3), msg.pose_position),
+                                  (t.GOAL_WIDTH, slice(3, 4), lm.width_from_goal)):
+        if not streams[topic]:
             continue
-        log_ns, pose = poses[order[k]]
-        goal[i, :3] = msg.pose_position(pose)
-        if len(width_log):
-            goal[i, 3] = widths[int(np.abs(width_log - log_ns).argmin())][1].data
+        stamps = np.array([msg.stamp_ns(m.header) for _, m in streams[topic]])
+        order = np.argsort(stamps, kind="stable")
+        index = np.searchsorted(stamps[order], next_step, side="left") - 1
+        values = np.array([value(streams[topic][i][1]) for i in order]).reshape(len(order), -1)
+        sent = index >= 0
+        goal[sent, columns] = values[index[sent]]
     return goal.astype(np.float32)
 
 

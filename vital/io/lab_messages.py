@@ -15,18 +15,33 @@ from . import topics as t
 
 
 def state_messages(ns: int, obs: dict) -> list[tuple[str, bytes]]:
-    """Joint states, EE pose (gripper held pointing down by the controller) and finger states."""
-    half = obs["gripper_width"] / 2
+    """Joint states (positions, velocities, motor torques), the TCP's pose and the finger states."""
+    qw, qx, qy, qz = obs["ee_quat"]
     return [
-        (t.JOINT_STATES, msg.joint_state(ns, t.JOINT_NAMES, obs["joint_pos"], frame_id=t.BASE_FRAME)),
-        (t.EE_POSE, msg.pose_stamped(ns, t.WORLD_FRAME, obs["ee_pos"])),
-        (t.GRIPPER_STATES, msg.joint_state(ns, t.FINGER_NAMES, [half, half], frame_id=t.BASE_FRAME)),
+        (t.JOINT_STATES, msg.joint_state(ns, t.JOINT_NAMES, obs["joint_pos"], obs["joint_vel"], obs["joint_effort"],
+                                         frame_id=t.BASE_FRAME)),
+        (t.EE_POSE, msg.pose_stamped(ns, t.WORLD_FRAME, obs["ee_pos"], (qx, qy, qz, qw))),
+        (t.GRIPPER_STATES, msg.joint_state(ns, t.FINGER_NAMES, obs["finger_pos"], obs["finger_vel"],
+                                           frame_id=t.BASE_FRAME)),
     ]
 
 
 def goal_messages(ns: int, goal) -> list[tuple[str, bytes]]:
-    """The goal state (x, y, z, gripper width) as an equilibrium pose and a width goal."""
-    return [(t.GOAL_POSE, msg.pose_stamped(ns, t.WORLD_FRAME, goal[:3])), (t.GOAL_WIDTH, msg.float64(goal[3]))]
+    """The goal state (x, y, z, gripper width) as an equilibrium pose (the gripper pointing down) and
+    a finger goal: a JointState of both fingers at half the width each, stamped like the pose so that
+    readers pair the two by stamp."""
+    half = float(goal[3]) / 2  # exact: half + half == width
+    return [(t.GOAL_POSE, msg.pose_stamped(ns, t.WORLD_FRAME, goal[:3])),
+            (t.GOAL_WIDTH, msg.joint_state(ns, t.FINGER_NAMES, [half, half], frame_id=t.BASE_FRAME))]
+
+
+def width_from_goal(message) -> float:
+    """The gripper width of a finger goal (a JointState of the two fingers), or ValueError saying
+    why it is not one."""
+    if tuple(message.name) != t.FINGER_NAMES or len(message.position) != len(t.FINGER_NAMES):
+        raise ValueError(f"a gripper goal names {', '.join(t.FINGER_NAMES)} with one position each; got names "
+                         f"{list(message.name)} and {len(message.position)} positions")
+    return float(np.sum(message.position))
 
 
 def goal_from_messages(pose, width: float) -> np.ndarray:

@@ -42,12 +42,13 @@ def deserialize(data: bytes, msgtype: str):
 
 # --- builders: numpy in, CDR bytes out ---------------------------------------------------------
 
-def joint_state(ns: int, names, positions, velocities=None, frame_id: str = "") -> bytes:
-    positions = np.asarray(positions, dtype=np.float64)
-    velocities = np.zeros(0) if velocities is None else np.asarray(velocities, dtype=np.float64)
+def joint_state(ns: int, names, positions, velocities=None, efforts=None, frame_id: str = "") -> bytes:
+    """sensor_msgs/JointState; velocities and efforts left out travel as empty arrays (the message's
+    convention for "not measured")."""
+    as_array = lambda values: np.zeros(0) if values is None else np.asarray(values, dtype=np.float64)  # noqa: E731
     return serialize(_T["sensor_msgs/msg/JointState"](
-        header=header(ns, frame_id), name=list(names), position=positions, velocity=velocities,
-        effort=np.zeros(0)))
+        header=header(ns, frame_id), name=list(names), position=as_array(positions), velocity=as_array(velocities),
+        effort=as_array(efforts)))
 
 
 def pose_stamped(ns: int, frame_id: str, position, quaternion_xyzw=(1.0, 0.0, 0.0, 0.0)) -> bytes:
@@ -68,10 +69,6 @@ def pose_array(ns: int, frame_id: str, poses) -> bytes:
     return serialize(_T["geometry_msgs/msg/PoseArray"](header=header(ns, frame_id), poses=[
         _T["geometry_msgs/msg/Pose"](position=P(x=x, y=y, z=z), orientation=Q(x=qx, y=qy, z=qz, w=qw))
         for x, y, z, qw, qx, qy, qz in poses.tolist()]))
-
-
-def float64(value: float) -> bytes:
-    return serialize(_T["std_msgs/msg/Float64"](data=float(value)))
 
 
 def string(text: str) -> bytes:

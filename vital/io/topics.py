@@ -24,7 +24,10 @@ class Qos:
 
 
 SENSOR_QOS = Qos(reliability="reliable", depth=5)  # reliable: the recorder must not lose frames
-COMMAND_QOS = Qos(depth=10)
+# Goals are small and a lockstep sim (or a replay into one) must execute every one in order: a
+# reliable writer's keep-last history overwrites samples a slow reader has not acknowledged yet, so
+# 10 s of goals at 10 Hz keep a loaded machine from skipping any.
+COMMAND_QOS = Qos(depth=100)
 LATCHED_QOS = Qos(durability="transient_local", depth=1)  # late joiners get the last value
 CLOCK_QOS = Qos(reliability="best_effort", depth=1)
 # Mirror labs (camera and GelSight nodes) must see every physics state, and fall a few behind while
@@ -56,6 +59,10 @@ GROUND_TRUTH = "/sim/ground_truth"     # JSON of Lab.privileged_state() + episod
 OBJECT_POSES = "/sim/object_poses"     # PoseArray of the task's objects (recorded; order: OBJECT_NAMES)
 RESET_SERVICE = "/sim/reset"
 CLOCK = "/clock"
+
+#: Names nodes use as they are; every other name here is used relative to the node's namespace
+#: (vital_nodes.ros.relative), so that "/joint_states" is /lab2/joint_states in namespace /lab2.
+ABSOLUTE_NAMES: tuple[str, ...] = (CLOCK,)
 
 #: Topics only the simulator publishes: a real robot's graph, and therefore its bags, has none of
 #: them. Of these only OBJECT_POSES is recorded (privileged state for a state-based baseline);
@@ -107,7 +114,7 @@ TYPES: dict[str, str] = {
     EE_POSE: "geometry_msgs/msg/PoseStamped",
     GRIPPER_STATES: "sensor_msgs/msg/JointState",
     GOAL_POSE: "geometry_msgs/msg/PoseStamped",
-    GOAL_WIDTH: "std_msgs/msg/Float64",
+    GOAL_WIDTH: "sensor_msgs/msg/JointState",  # both fingers at half the width: stamped, unlike Float64
     PHYSICS_STATE: "std_msgs/msg/Float64MultiArray",
     GROUND_TRUTH: "std_msgs/msg/String",
     OBJECT_POSES: "geometry_msgs/msg/PoseArray",
