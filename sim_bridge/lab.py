@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from . import frames
 from .cameras import CAMERA_NAMES, CameraRig
 from .controller import CartesianImpedance, ImpedanceGains
 from .gelsight import GelSight, make_pad
@@ -267,6 +268,18 @@ class Lab:
         d = self.data
         return {"ee_pos": d.site_xpos[self.tcp].copy(), "gripper_width": float(d.qpos[self.fingers].sum()),
                 "goal": self.goal.copy(), "objects": self.task.objects(d), "step": self.steps}
+
+    def moving_frames(self) -> list[frames.Transform]:
+        """The links the joints move, each in its parent (for /tf; sim_bridge.frames)."""
+        return frames.moving_transforms(self.model, self.data)
+
+    def static_frames(self) -> list[frames.Transform]:
+        """The frames no joint moves: base, hand, TCP, cameras, GelSight (for /tf_static)."""
+        return frames.static_transforms(self.model, self.data)
+
+    def robot_description(self) -> str:
+        """URDF of the Panda as simulated (sim_bridge.frames.urdf)."""
+        return frames.urdf(self.model, self.data)
 
     def milestones(self) -> dict[str, bool]:
         """The task's stages that hold now (`Task.milestones`)."""

@@ -150,8 +150,18 @@ def test_collect_writes_the_same_layout(tmp_path):
     counts = {x["topic_metadata"]["name"]: x["message_count"] for x in meta["topics_with_message_count"]}
     assert set(counts) == set(t.RECORDED_TOPICS) and t.OBJECT_POSES in t.RECORDED_TOPICS
     for topic in t.RECORDED_TOPICS:
-        assert counts[topic] == steps, topic
+        assert counts[topic] == (1 if topic in t.LATCHED_TOPICS else steps), topic
+    assert {t.TF, t.TF_STATIC, t.ROBOT_DESCRIPTION, t.TACTILE_PREVIEW} <= set(t.RECORDED_TOPICS)
+    qos = {x["topic_metadata"]["name"]: x["topic_metadata"]["offered_qos_profiles"][0]
+           for x in meta["topics_with_message_count"]}
+    assert qos[t.TF_STATIC]["durability"] == "transient_local"  # `ros2 bag play` latches it again
     assert json.loads(json.dumps(meta))  # plain data
+
+    lean = collect("cube_stack", 1, tmp_path / "lean", first_seed=0, height=24, width=32, progress=False,
+                   tactile_preview=False)
+    counts = {x["topic_metadata"]["name"]: x["message_count"]
+              for x in bags.read_metadata(lean[0]["path"])["topics_with_message_count"]}
+    assert t.TACTILE_PREVIEW not in counts and counts[t.TACTILE_STRAIN] == steps
 
 
 def test_collect_in_processes_gives_one_process_episodes_in_seed_order(tmp_path):

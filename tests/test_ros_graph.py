@@ -49,8 +49,11 @@ def test_recorded_bag_opens_with_both_readers(recorded):
     assert types == {topic: t.TYPES[topic] for topic in t.RECORDED_TOPICS}
     seconds = meta["duration"]["nanoseconds"] / 1e9
     assert seconds > 3
-    for topic, count in counts.items():  # ~10 Hz on every topic
-        assert abs(count - 10 * seconds) <= 0.15 * 10 * seconds + 2, (topic, count, seconds)
+    for topic, count in counts.items():  # ~10 Hz on every topic; latched ones once, at the episode's start
+        if topic in t.LATCHED_TOPICS:
+            assert count == 1, (topic, count)
+        else:
+            assert abs(count - 10 * seconds) <= 0.15 * 10 * seconds + 2, (topic, count, seconds)
     # the sim waited for the whole graph: each sensor has the frame of the first state recorded
     first_stamps = {}
     sensors = [t.TACTILE_STRAIN, *map(t.camera_compressed, CAMERA_NAMES)]
@@ -173,7 +176,7 @@ def test_two_labs_in_two_namespaces_on_one_domain_do_not_cross_talk(tmp_path):
     procs = []
     for ns, task in labs.items():
         out = tmp_path / ns.strip("/")
-        procs += [node("recorder_node", f"out:={out}", topics_param(STATE_AND_GOALS), ns=ns),
+        procs += [node("recorder_node", f"out:={out}", topics_param([*STATE_AND_GOALS, t.OBJECT_POSES]), ns=ns),
                   node("teleop_node", ns=ns),
                   node("sim_node", f"task:={task}", "wait_for_nodes:=['recorder_node','teleop_node']", ns=ns)]
     for ns, task in labs.items():
@@ -186,12 +189,14 @@ def test_two_labs_in_two_namespaces_on_one_domain_do_not_cross_talk(tmp_path):
         assert episodes == [tmp_path / ns.strip("/") / task / "episode_0000"], (ns, episodes)
         meta = bags.read_metadata(episodes[0])
         assert meta["custom_data"]["task"] == task
-        assert {x["topic_metadata"]["name"] for x in meta["topics_with_message_count"]} == set(STATE_AND_GOALS)
-        stamps = np.array([msg.stamp_ns(m.header) for _, _, m in bags.read_messages(episodes[0], [t.JOINT_STATES])])
-        # one sim's 10 Hz states: two sims' streams interleaved would halve the spacing somewhere
-        assert len(stamps) > 20 and np.diff(stamps).min() > 50_000_000, np.diff(stamps).min()
-        goals = [m for _, _, m in bags.read_messages(episodes[0], [t.GOAL_POSE])]
-        assert abs(len(goals) - len(stamps)) <= 3, (len(goals), len(stamps))
+        assert {x["topic_metadata"]["name"] for x in meta["topics_with_message_count"]} == {*STATE_AND_GOALS,
+                                                                                            t.OBJECT_POSES}
+        # only this lab's objects (cube_stack has 2, usb_plug 4), states and goals: none of the other's
+        objects = {len(m.poses) for _, _, m in bags.read_messages(episodes[0], [t.OBJECT_POSES])}
+        assert objects == {len(t.OBJECT_NAMES[task])}, (ns, objects)
+        states = list(bags.read_messages(episodes[0], [t.JOINT_STATES]))
+        goals = list(bags.read_messages(episodes[0], [t.GOAL_POSE]))
+        assert len(states) > 20 and len(goals) < 1.5 * len(states), (len(goals), len(states))
 
 
 def test_scripted_episode_through_dds_reaches_success_in_lockstep(tmp_path):

@@ -10,6 +10,8 @@ task restarts the episode in that task's folder), else from the parameters; when
 /sim/object_poses is among the recorded topics, that ground truth also names the task's objects in
 the order of their poses (``objects`` in custom_data, vital.io.topics.OBJECT_NAMES). A write error (a full
 disk) ends the episode with an error; the finished episodes are separate files and stay intact.
+Latched topics (/tf_static, /robot_description: sent once) are kept and written at the start of
+every episode, so that each bag has them.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ class RecorderNode(Node):
         self.root = Path(p("out"))
         self.facts = {"task": p("task"), "seed": p("seed"), "pad": p("pad"), "operator": p("operator")}
         self.writer: bags.EpisodeWriter | None = None
+        self.latched: dict[str, bytes] = {}  # the last message of each latched topic recorded
         self.facts_confirmed = False  # by a ground truth received since the start
         self.finished = 0
         self.max_episodes = p("episodes")
@@ -56,7 +59,8 @@ class RecorderNode(Node):
         self.status = raw_publisher(self, t.RECORDER_STATUS)
         for name, handler in ((t.RECORDER_START, self.start), (t.RECORDER_STOP, self.stop),
                               (t.RECORDER_DISCARD, self.discard)):
-            self.create_service(Trigger, relative(name), lambda request, response, handler=handler: self._serve(handler, response))
+            self.create_service(Trigger, relative(name),
+                                lambda request, response, handler=handler: self._serve(handler, response))
         self._publish_status("idle")
 
     def _serve(self, handler, response):
@@ -70,6 +74,9 @@ class RecorderNode(Node):
             return False, f"{self.finished} episodes recorded, the most asked for"
         path = bags.episode_dir(self.root, self.facts["task"])
         self.writer = bags.EpisodeWriter(path, self.facts)
+        for topic, data in self.latched.items():
+            if self.writer is not None:
+                self._write(topic, data)
         self.facts_confirmed = False
         self.get_logger().info(f"recording {path}")
         self._publish_status("recording")
@@ -105,8 +112,13 @@ class RecorderNode(Node):
         return False, message
 
     def _on_message(self, topic: str, data: bytes) -> None:
+        if topic in t.LATCHED_TOPICS:  # sent once (tf_static, robot_description): every episode gets it
+            self.latched[topic] = data
         if self.writer is None:
             return
+        self._write(topic, data)
+
+    def _write(self, topic: str, data: bytes) -> None:
         try:
             self.writer.write(topic, now_ns(self), data)
         except OSError as error:

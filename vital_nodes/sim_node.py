@@ -1,6 +1,7 @@
 """sim_node: the Panda in MuJoCo with the Cartesian impedance controller, as a driver would expose it.
 
-Publishes joint states, EE pose and finger states each 10 Hz step, plus the physics state for the
+Publishes joint states, EE pose, finger states and /tf (the links the joints move) each 10 Hz step,
+the latched /tf_static and /robot_description (URDF) at each episode's start, plus the physics state for the
 camera and GelSight mirrors, the ground truth (JSON) for the scripted operator and the task's object
 poses (sim-only /sim/object_poses, a PoseArray that the recorder records). Holds its goal until a
 new one arrives. A goal is an equilibrium pose plus a gripper width. After a success the episode goes
@@ -85,7 +86,8 @@ class SimNode(Node):
 
         self.lab = Lab(LabConfig(render=False, tactile=False))
         self.out = {topic: raw_publisher(self, topic) for topic in (
-            t.JOINT_STATES, t.EE_POSE, t.GRIPPER_STATES, t.PHYSICS_STATE, t.GROUND_TRUTH, t.OBJECT_POSES, t.CLOCK)}
+            t.JOINT_STATES, t.EE_POSE, t.GRIPPER_STATES, t.TF, t.TF_STATIC, t.ROBOT_DESCRIPTION, t.PHYSICS_STATE,
+            t.GROUND_TRUTH, t.OBJECT_POSES, t.CLOCK)}
         # goals not yet stepped: real time keeps the latest, lockstep all of them in order
         queue = 1 if self.config.real_time else None
         self.poses: deque[np.ndarray] = deque(maxlen=queue)
@@ -202,8 +204,11 @@ class SimNode(Node):
         cfg = self.config
         episode = {"task": cfg.task, "seed": cfg.seed, "pad": cfg.pad, "step": self.info["step"]}
         truth = self.lab.privileged_state()
-        pairs = lm.state_messages(ns, self.obs) + [lm.physics_state_message(ns, self.lab.physics_state(), episode),
+        pairs = lm.state_messages(ns, self.obs) + [lm.tf_message(ns, self.lab.moving_frames()),
+                                                   lm.physics_state_message(ns, self.lab.physics_state(), episode),
                                                    lm.object_poses_message(ns, self.lab.task.name, truth["objects"])]
+        if self.info["step"] == 0:  # latched: the frames no joint moves and the robot model, per episode
+            pairs = lm.static_messages(ns, self.lab.static_frames(), self.lab.robot_description()) + pairs
         pairs.append((t.GROUND_TRUTH, msg.json_string({
             **episode, "stamp_ns": ns, **{k: self.info[k] for k in ("success", "unrecoverable", "done", "reason")},
             "state": truth})))

@@ -13,7 +13,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
 
     results = collect(args.task, args.episodes, Path(args.out), first_seed=args.seed, pad=args.pad,
                       height=args.height, width=args.width, cameras=args.cameras, dart_noise=args.dart_noise,
-                      workers=args.workers)
+                      workers=args.workers, tactile_preview=args.tactile_preview)
     print(f"{args.task}: {sum(r['success'] for r in results)}/{len(results)} successful episodes under "
           f"{Path(args.out) / args.task}")
     return 0
@@ -54,6 +54,8 @@ def add_commands(sub, bench_sub) -> None:
                               "recorded as the label (default: 0, off)")
     collect.add_argument("--workers", type=int, default=1,
                          help="processes sharing the seeds; the episodes land in seed order (default: 1)")
+    collect.add_argument("--no-tactile-preview", dest="tactile_preview", action="store_false",
+                         help="leave the GelSight's rgb8 preview out of the bags (default: recorded, for viewers)")
     collect.set_defaults(func=_cmd_collect)
     bags = sub.add_parser("bags", help="list finished and unfinished episode bags; recover cut ones")
     bags.add_argument("root", nargs="?", default="bags")

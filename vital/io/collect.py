@@ -10,7 +10,9 @@ the operator's goal plus Gaussian noise of that std (m) on x, y, z, while the ba
 the operator intended, so the demos show how to recover from the deviations a learnt policy makes.
 ``cameras`` (default: all six) chooses the rendered cameras; none gives physics-only bags (EE,
 gripper, GelSight, goals and object poses), enough for the state modality and about three times
-faster (docs/results/recipe.md). ``workers`` shares the seeds among processes; the episodes
+faster (docs/results/recipe.md). Every bag also holds the TF tree (/tf each step; /tf_static and
+/robot_description once, at the first step) and, unless ``tactile_preview`` is off, the GelSight's
+rgb8 preview, so that Foxglove shows an episode from its bag alone. ``workers`` shares the seeds among processes; the episodes
 still land in seed order.
 """
 
@@ -27,6 +29,7 @@ from tqdm import tqdm
 
 from sim_bridge import Lab, LabConfig, RecordingEnd, perturb_goal
 from sim_bridge.cameras import intrinsics
+from sim_bridge.gelsight import lab_preview
 from sim_bridge.operators import make_operator
 
 from . import bags
@@ -35,10 +38,12 @@ from . import lab_messages as lm
 STEP_NS = 100_000_000  # 10 Hz
 
 
-def record_episode(lab: Lab, path: Path, task: str, seed: int, pad: str = "train", dart_noise: float = 0.0) -> dict:
+def record_episode(lab: Lab, path: Path, task: str, seed: int, pad: str = "train", dart_noise: float = 0.0,
+                   tactile_preview: bool = True) -> dict:
     """Run one scripted episode of (task, seed) and write it to the bag folder ``path``; after a
     success the recording goes on for the task's ``record_after_success`` steps. ``dart_noise``:
-    std (m) of the noise on the executed goals (the recorded goal is the operator's)."""
+    std (m) of the noise on the executed goals (the recorded goal is the operator's);
+    ``tactile_preview``: also record the GelSight's rgb8 preview."""
     if not (np.isfinite(dart_noise) and dart_noise >= 0):
         raise ValueError(f"dart_noise must be a finite std in m >= 0, got {dart_noise}")
     obs = lab.reset(task, seed, pad=pad)
@@ -51,17 +56,19 @@ def record_episode(lab: Lab, path: Path, task: str, seed: int, pad: str = "train
              **({"dart_noise": dart_noise} if dart_noise else {}), **lm.object_facts(task)}
     writer = bags.EpisodeWriter(path, facts)
     start_ns = time.time_ns()
+    static = lm.static_messages(start_ns, lab.static_frames(), lab.robot_description())
 
     def record_and_step(obs: dict, step: int) -> tuple[dict, dict]:
         ns = start_ns + step * STEP_NS
         truth = lab.privileged_state()
         objects = lm.object_poses_message(ns, task, truth["objects"])  # before the operator sees it
         goal = operator.act(truth)
-        pairs = lm.state_messages(ns, obs) + lm.goal_messages(ns, goal) + [objects]
+        pairs = (static if step == 0 else []) + lm.state_messages(ns, obs) + [lm.tf_message(ns, lab.moving_frames())]
+        pairs += lm.goal_messages(ns, goal) + [objects]
         for name, rgb in obs["images"].items():
             pairs += lm.camera_messages(ns, name, rgb, k[name], raw=False)
         if obs["tactile"] is not None:
-            pairs += lm.tactile_messages(ns, obs["tactile"])
+            pairs += lm.tactile_messages(ns, obs["tactile"], lab_preview(obs["tactile"]) if tactile_preview else None)
         for topic, data in pairs:
             writer.write(topic, ns, data)
         return lab.step(perturb_goal(goal, dart_noise, noise))
@@ -82,7 +89,7 @@ def record_episode(lab: Lab, path: Path, task: str, seed: int, pad: str = "train
 
 def collect(task: str, episodes: int, out: Path, first_seed: int = 0, pad: str = "train",
             height: int = 240, width: int = 320, progress: bool = True, cameras: tuple[str, ...] | None = None,
-            dart_noise: float = 0.0, workers: int = 1) -> list[dict]:
+            dart_noise: float = 0.0, workers: int = 1, tactile_preview: bool = True) -> list[dict]:
     """Record ``episodes`` scripted episodes with seeds first_seed, first_seed + 1, ... under out/<task>/;
     ``cameras`` None records all six, () none. With ``workers`` > 1 the seeds are shared among that
     many processes, each recording into a staging folder of its own under out/; the finished
@@ -92,20 +99,22 @@ def collect(task: str, episodes: int, out: Path, first_seed: int = 0, pad: str =
     if workers < 1:
         raise ValueError(f"--workers must be at least 1, got {workers}")
     seeds = list(range(first_seed, first_seed + episodes))
-    job = dict(task=task, out=str(out), pad=pad, height=height, width=width, cameras=cameras, dart_noise=dart_noise)
+    job = dict(task=task, out=str(out), pad=pad, height=height, width=width, cameras=cameras, dart_noise=dart_noise,
+               tactile_preview=tactile_preview)
     if workers == 1:
         return _collect_seeds(seeds, progress=progress, **job)
     return _collect_parallel(seeds, workers, progress, job)
 
 
 def _collect_seeds(seeds: list[int], task: str, out: str, pad: str, height: int, width: int,
-                   cameras: tuple[str, ...] | None, dart_noise: float, progress: bool = False) -> list[dict]:
+                   cameras: tuple[str, ...] | None, dart_noise: float, tactile_preview: bool = True,
+                   progress: bool = False) -> list[dict]:
     results = []
     chosen = {} if cameras is None else {"cameras": tuple(cameras), "render": bool(cameras)}
     with Lab(LabConfig(height=height, width=width, **chosen)) as lab:
         bar = tqdm(seeds, desc=f"collect {task}", unit="episode", disable=not progress)
         for seed in bar:
-            result = record_episode(lab, bags.episode_dir(Path(out), task), task, seed, pad, dart_noise)
+            result = record_episode(lab, bags.episode_dir(Path(out), task), task, seed, pad, dart_noise, tactile_preview)
             results.append(result)
             bar.set_postfix(success=f"{sum(r['success'] for r in results)}/{len(results)}")
     return results

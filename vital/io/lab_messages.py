@@ -26,6 +26,17 @@ def state_messages(ns: int, obs: dict) -> list[tuple[str, bytes]]:
     ]
 
 
+def tf_message(ns: int, moving) -> tuple[str, bytes]:
+    """/tf of the links the joints move (``Lab.moving_frames()``), every step."""
+    return t.TF, msg.tf_message(ns, moving)
+
+
+def static_messages(ns: int, static, robot_description: str) -> list[tuple[str, bytes]]:
+    """The latched /tf_static (``Lab.static_frames()``: one message of every static frame) and
+    /robot_description (``Lab.robot_description()``), as robot_state_publisher serves them."""
+    return [(t.TF_STATIC, msg.tf_message(ns, static)), (t.ROBOT_DESCRIPTION, msg.string(robot_description))]
+
+
 def goal_messages(ns: int, goal) -> list[tuple[str, bytes]]:
     """The goal state (x, y, z, gripper width) as an equilibrium pose (the gripper pointing down) and
     a finger goal: a JointState of both fingers at half the width each, stamped like the pose so that

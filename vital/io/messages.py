@@ -71,6 +71,26 @@ def pose_array(ns: int, frame_id: str, poses) -> bytes:
         for x, y, z, qw, qx, qy, qz in poses.tolist()]))
 
 
+def tf_message(ns: int, transforms) -> bytes:
+    """tf2_msgs/TFMessage of (parent, child, translation, rotation (w, x, y, z)) tuples, all stamped ``ns``."""
+    V, Q = _T["geometry_msgs/msg/Vector3"], _T["geometry_msgs/msg/Quaternion"]
+    return serialize(_T["tf2_msgs/msg/TFMessage"](transforms=[
+        _T["geometry_msgs/msg/TransformStamped"](
+            header=header(ns, parent), child_frame_id=child,
+            transform=_T["geometry_msgs/msg/Transform"](translation=V(x=float(x), y=float(y), z=float(z)),
+                                                         rotation=Q(x=float(qx), y=float(qy), z=float(qz), w=float(qw))))
+        for parent, child, (x, y, z), (qw, qx, qy, qz) in transforms]))
+
+
+def transforms_from_tf(message) -> list[tuple[str, str, np.ndarray, np.ndarray]]:
+    """(parent, child, translation, rotation (w, x, y, z)) of each transform in a TFMessage."""
+    out = []
+    for tf in message.transforms:
+        v, q = tf.transform.translation, tf.transform.rotation
+        out.append((tf.header.frame_id, tf.child_frame_id, np.array([v.x, v.y, v.z]), np.array([q.w, q.x, q.y, q.z])))
+    return out
+
+
 def string(text: str) -> bytes:
     return serialize(_T["std_msgs/msg/String"](data=text))
 

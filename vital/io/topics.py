@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from sim_bridge import frames
 from sim_bridge.cameras import CAMERA_NAMES
 
 
@@ -30,20 +31,21 @@ SENSOR_QOS = Qos(reliability="reliable", depth=5)  # reliable: the recorder must
 COMMAND_QOS = Qos(depth=100)
 LATCHED_QOS = Qos(durability="transient_local", depth=1)  # late joiners get the last value
 CLOCK_QOS = Qos(reliability="best_effort", depth=1)
+TF_QOS = Qos(depth=100)  # tf2's TransformBroadcaster
 # Mirror labs (camera and GelSight nodes) must see every physics state, and fall a few behind while
 # they build a task's scene at their first state (0.25 s, more under load): 5 s of states in hand
 # let them catch up instead of losing the frames that depth 5 overwrote.
 MIRROR_QOS = Qos(reliability="reliable", depth=50)
 
-# frame ids
-WORLD_FRAME = "world"
-BASE_FRAME = "panda_link0"
-TCP_FRAME = "panda_hand_tcp"
-GELSIGHT_FRAME = "gelsight_optical_frame"
+# frame ids: the TF tree's, named once in sim_bridge.frames
+WORLD_FRAME, BASE_FRAME, TCP_FRAME, GELSIGHT_FRAME = frames.WORLD_FRAME, frames.BASE_FRAME, frames.TCP_FRAME, \
+    frames.GELSIGHT_FRAME
+camera_frame = frames.camera_frame
 
-
-def camera_frame(camera: str) -> str:
-    return f"camera_{camera}_color_optical_frame"
+# TF and the robot model, as robot_state_publisher and tf2 name and serve them
+TF = "/tf"
+TF_STATIC = "/tf_static"
+ROBOT_DESCRIPTION = "/robot_description"
 
 
 # arm and gripper (franka_ros2-like)
@@ -119,6 +121,9 @@ TYPES: dict[str, str] = {
     GROUND_TRUTH: "std_msgs/msg/String",
     OBJECT_POSES: "geometry_msgs/msg/PoseArray",
     CLOCK: "rosgraph_msgs/msg/Clock",
+    TF: "tf2_msgs/msg/TFMessage",
+    TF_STATIC: "tf2_msgs/msg/TFMessage",
+    ROBOT_DESCRIPTION: "std_msgs/msg/String",
     TELEOP_EVENTS: "std_msgs/msg/String",
     RECORDER_STATUS: "std_msgs/msg/String",
     TACTILE_STRAIN: "sensor_msgs/msg/Image",
@@ -137,20 +142,29 @@ QOS: dict[str, Qos] = {
     RECORDER_STATUS: LATCHED_QOS,
     CLOCK: CLOCK_QOS,
     PHYSICS_STATE: MIRROR_QOS,
+    TF: TF_QOS,
+    TF_STATIC: LATCHED_QOS,         # tf2's static broadcaster: one latched message of every static frame
+    ROBOT_DESCRIPTION: LATCHED_QOS,  # robot_state_publisher's
 }
 
 # What an episode bag holds: state, goal, JPEG cameras + camera_info, the lossless tactile map.
 # Raw camera images stay off the bags (JPEG is ~20x smaller); the tactile preview is derivable.
+# With them the TF tree, the robot model and the GelSight preview (optional; `vital collect
+# --no-tactile-preview`), so that Foxglove shows an episode from its bag alone.
 ROBOT_RECORDED_TOPICS: tuple[str, ...] = (
-    JOINT_STATES, EE_POSE, GRIPPER_STATES, GOAL_POSE, GOAL_WIDTH,
+    JOINT_STATES, EE_POSE, GRIPPER_STATES, GOAL_POSE, GOAL_WIDTH, TF, TF_STATIC, ROBOT_DESCRIPTION,
     *(camera_compressed(c) for c in CAMERA_NAMES),
     *(camera_info(c) for c in CAMERA_NAMES),
-    TACTILE_STRAIN,
+    TACTILE_STRAIN, TACTILE_PREVIEW,
 )
 # ... and in simulation also the object poses (sim-only). This is the recorder's default set and what
 # `vital collect` writes every step; on a real robot nothing publishes OBJECT_POSES, so its bags
 # simply have no such topic.
 RECORDED_TOPICS: tuple[str, ...] = (*ROBOT_RECORDED_TOPICS, OBJECT_POSES)
+
+
+#: Topics whose last message is kept for late joiners: the recorder writes it into each episode's bag.
+LATCHED_TOPICS: tuple[str, ...] = tuple(topic for topic, qos in QOS.items() if qos.durability == "transient_local")
 
 
 def topic_type(topic: str) -> str:
