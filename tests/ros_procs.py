@@ -50,9 +50,9 @@ def wait_matched(out, timeout: float = 60.0) -> None:
     wait_for(Path(f"{out}.matched").exists, timeout, "the monitor to discover a publisher on each topic")
 
 
-def call(service: str, srv_type, request, timeout: float = 60.0):
+def call(service: str, srv_type, request, timeout: float = 60.0, check: bool = True):
     """Call ``service`` from this process (in an rclpy context of its own); its response, which
-    must report success."""
+    must report success (with ``check``)."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
@@ -66,7 +66,7 @@ def call(service: str, srv_type, request, timeout: float = 60.0):
         future = client.call_async(request)
         rclpy.spin_until_future_complete(caller, future, SingleThreadedExecutor(context=context), timeout)
         response = future.result()
-        assert response is not None and response.success, f"{service} failed: {response}"
+        assert response is not None and (not check or response.success), f"{service} failed: {response}"
         caller.destroy_node()
         return response
     finally:

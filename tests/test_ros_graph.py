@@ -21,7 +21,7 @@ from vital.io import messages as msg
 from vital.io import topics as t
 from vital_nodes.bringup import BringupConfig, Graph
 
-from ros_procs import monitor, node, stop, wait_for, wait_matched
+from ros_procs import call, monitor, node, stop, wait_for, wait_matched
 
 H, W = 24, 32  # small camera images keep the graph light on two cores
 
@@ -134,6 +134,28 @@ def test_the_sim_holds_its_first_state_until_the_nodes_it_waits_for_subscribe(tm
     steps = [json.loads(m["text"])["step"] for m in json.loads(late_out.read_text())[t.GROUND_TRUTH]]
     assert steps[:3] == [0, 1, 2]
     assert "waiting for late_monitor to subscribe" in log
+
+
+def test_parameters_are_described_ranged_and_read_only_where_a_change_would_not_take_effect():
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import DescribeParameters, SetParameters
+
+    sim = node("sim_node", "task:=cube_stack")
+    described = call("/sim_node/describe_parameters", DescribeParameters,
+                     DescribeParameters.Request(names=["seed", "real_time", "goal_timeout"]), check=False).descriptors
+    seed, real_time, goal_timeout = described
+    assert "seed of the episode" in seed.description and not seed.read_only
+    assert (seed.integer_range[0].from_value, seed.integer_range[0].to_value) == (0, 2**31 - 1)
+    assert real_time.read_only and goal_timeout.floating_point_range[0].from_value > 0
+    request = SetParameters.Request(parameters=[Parameter(name="real_time", value=ParameterValue(
+        type=ParameterType.PARAMETER_BOOL, bool_value=False))])
+    (refused,) = call("/sim_node/set_parameters", SetParameters, request, check=False).results
+    assert not refused.successful and "read-only" in refused.reason
+    stop(sim)
+
+    bad = node("sim_node", "seed:=-3")  # outside its range: one line at start-up, exit 2
+    log = bad.communicate(timeout=30)[0]
+    assert bad.returncode == 2 and "seed" in log and "Traceback" not in log, log
 
 
 def test_unknown_task_fails_at_start_up_naming_the_valid_ones():

@@ -163,7 +163,8 @@ def _launch_file(monkeypatch, tmp_path):
 
 @pytest.mark.parametrize("given", [{"task": "usb_plug"}, {"task": "cube_stack", "record": "true", "operator": "vr",
                                                           "camera_processes": "3", "episodes": "2"},
-                                   {"task": "rect_stack", "operator": "keyboard"}])
+                                   {"task": "rect_stack", "operator": "keyboard"},
+                                   {"task": "cube_stack", "record": "true", "real_time": "false", "use_sim_time": "true"}])
 def test_the_launch_file_declares_bringups_arguments_and_starts_its_nodes(monkeypatch, tmp_path, given):
     """lab.launch.py's arguments are BringupConfig's fields with their defaults (plus params_file), and
     the nodes it starts are `vital_nodes.bringup.node_specs`' for the same arguments (less the
@@ -196,3 +197,6 @@ def test_the_launch_file_declares_bringups_arguments_and_starts_its_nodes(monkey
         assert nodes[name].kwargs["executable"] == spec.executable
         assert nodes[name].kwargs["parameters"] == [values["params_file"], spec.params]
     assert any("keyboard" in a.kwargs.get("msg", "") for a in actions) == (config.operator == "keyboard")
+    assert nodes["sim_node"].kwargs["parameters"][1]["real_time"] == config.real_time
+    on_sim_time = {name for name, n in nodes.items() if n.kwargs["parameters"][1].get("use_sim_time")}
+    assert on_sim_time == (set(nodes) - {"sim_node"} if config.use_sim_time else set())

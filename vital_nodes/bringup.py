@@ -26,7 +26,9 @@ OPERATORS = ("scripted", "keyboard", "vr", "none")
 class BringupConfig:
     """What to start. height/width: camera images; camera_processes: how many camera_node processes
     share the six cameras (2 cores: 2 is a good split); episodes: with --record, stop after this many
-    finished episodes (0: run until stopped)."""
+    finished episodes (0: run until stopped); real_time: the sim steps every 100 ms of wall time
+    (false: in lockstep with its commander, publishing /clock); use_sim_time: every other node runs on
+    that /clock (needs real_time false)."""
 
     task: str
     operator: str = "scripted"
@@ -38,8 +40,12 @@ class BringupConfig:
     width: int = 320
     camera_processes: int = 2
     episodes: int = 0
+    real_time: bool = True
+    use_sim_time: bool = False
 
     def __post_init__(self) -> None:
+        if self.use_sim_time and self.real_time:
+            raise ValueError("use_sim_time needs real_time false: only a lockstep sim publishes /clock")
         if self.operator not in OPERATORS:
             raise ValueError(f"--operator {self.operator!r} unknown; valid: {', '.join(OPERATORS)}")
         if not 1 <= self.camera_processes <= len(CAMERA_NAMES):
@@ -73,7 +79,8 @@ def _param_text(value) -> str:
 def node_specs(cfg: BringupConfig) -> dict[str, NodeSpec]:
     """Name -> process of the graph; ros_ws/src/vital_nodes/launch/lab.launch.py starts the same."""
     episode = {"task": cfg.task, "seed": cfg.seed, "pad": cfg.pad}
-    specs = {"sim": NodeSpec("sim_node", "sim_node", {**episode, "auto_reset": cfg.episodes != 1})}
+    specs = {"sim": NodeSpec("sim_node", "sim_node", {**episode, "auto_reset": cfg.episodes != 1,
+                                                      "real_time": cfg.real_time})}
     groups = [CAMERA_NAMES[i::cfg.camera_processes] for i in range(cfg.camera_processes)]
     for i, cameras in enumerate(groups):
         specs[f"cameras{i}"] = NodeSpec("camera_node", f"camera_node_{i}",
@@ -84,6 +91,10 @@ def node_specs(cfg: BringupConfig) -> dict[str, NodeSpec]:
     if cfg.record:
         specs["recorder"] = NodeSpec("recorder_node", "recorder_node",
                                      {"out": cfg.out, "operator": cfg.operator, "episodes": cfg.episodes, **episode})
+    if cfg.use_sim_time:  # the sim is the clock
+        for key, spec in specs.items():
+            if key != "sim":
+                spec.params["use_sim_time"] = True
     # the sim holds its first state until the nodes that would lose its start have subscribed (a
     # keyboard operator presses start when ready, and under ros2 launch runs in a terminal of its own)
     specs["sim"].params["wait_for_nodes"] = [spec.name for key, spec in specs.items()

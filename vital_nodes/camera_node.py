@@ -15,16 +15,18 @@ from vital.io import lab_messages as lm
 from vital.io import topics as t
 from sim_bridge.mirror import MirrorLab
 
-from .ros import raw_publisher, raw_subscription, run
+from .ros import describe, raw_publisher, raw_subscription, run
 
 
 class CameraNode(Node):
     def __init__(self) -> None:
         super().__init__("camera_node")
-        self.declare_parameter("cameras", list(CAMERA_NAMES))
-        self.declare_parameter("height", 240)
-        self.declare_parameter("width", 320)
-        self.declare_parameter("publish_raw", True)
+        self.declare_parameter("cameras", list(CAMERA_NAMES), describe(
+            f"cameras to render and publish, of {', '.join(CAMERA_NAMES)}"))
+        self.declare_parameter("height", 240, describe("image height, px", low=16, high=2160))
+        self.declare_parameter("width", 320, describe("image width, px", low=16, high=3840))
+        self.declare_parameter("publish_raw", True, describe(
+            "also publish the uncompressed rgb8 image_raw (image_raw/compressed, JPEG, always)"))
         self.cameras = tuple(self.get_parameter("cameras").value)
         height, width = self.get_parameter("height").value, self.get_parameter("width").value
         self.publish_raw = self.get_parameter("publish_raw").value

@@ -14,7 +14,8 @@ def _cmd_bringup(args: argparse.Namespace) -> int:
 
     return bringup(BringupConfig(task=args.task, operator=args.operator, record=args.record, out=args.out,
                                  seed=args.seed, pad=args.pad, height=args.height, width=args.width,
-                                 camera_processes=args.camera_processes, episodes=args.episodes))
+                                 camera_processes=args.camera_processes, episodes=args.episodes,
+                                 real_time=not args.lockstep, use_sim_time=args.lockstep))
 
 
 def _cmd_bench_graph(args: argparse.Namespace) -> int:
@@ -38,6 +39,9 @@ def add_commands(sub, bench_sub) -> None:
     up.add_argument("--width", type=int, default=320)
     up.add_argument("--camera-processes", type=int, default=2)
     up.add_argument("--episodes", type=int, default=0, help="with --record: stop after this many (0: never)")
+    up.add_argument("--lockstep", action="store_true",
+                    help="the sim steps in lockstep with its commander and publishes /clock, which every "
+                         "other node runs on (faster than real time with the scripted operator)")
     up.set_defaults(func=_cmd_bringup)
     graph = bench_sub.add_parser("graph", help="the real-time ROS graph's rates and latencies, bag size, collect "
                                                "throughput (one JSON object)")

@@ -15,13 +15,13 @@ from vital.io import lab_messages as lm
 from vital.io import topics as t
 from sim_bridge.mirror import MirrorLab
 
-from .ros import raw_publisher, raw_subscription, run
+from .ros import describe, raw_publisher, raw_subscription, run
 
 
 class GelSightNode(Node):
     def __init__(self) -> None:
         super().__init__("gelsight_node")
-        self.declare_parameter("publish_preview", True)
+        self.declare_parameter("publish_preview", True, describe("also publish the rgb8 LAB preview of the strain map"))
         self.publish_preview = self.get_parameter("publish_preview").value
         self.mirror = MirrorLab(LabConfig(render=False, tactile=True))
         self.out = {topic: raw_publisher(self, topic) for topic in (t.TACTILE_STRAIN, t.TACTILE_PREVIEW)}

@@ -17,15 +17,16 @@ from rclpy.node import Node
 from vital.io import messages as msg
 from vital.io import topics as t
 
-from .ros import raw_subscription, run
+from .ros import describe, raw_subscription, run
 
 
 class MonitorNode(Node):
     def __init__(self) -> None:
         super().__init__("monitor_node")
-        self.declare_parameter("topics", [t.JOINT_STATES])
-        self.declare_parameter("duration", 5.0)
-        self.declare_parameter("out", "monitor.json")
+        self.declare_parameter("topics", [t.JOINT_STATES], describe("topics to listen to"))
+        self.declare_parameter("duration", 5.0, describe(
+            "seconds to listen before writing out and exiting", low=0.1, high=86400.0))
+        self.declare_parameter("out", "monitor.json", describe("JSON file of what arrived, written at the end"))
         self.out = self.get_parameter("out").value
         self.seen: dict[str, list] = {}
         self.listening = []

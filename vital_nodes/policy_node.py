@@ -36,23 +36,31 @@ from vital.io import messages as msg
 from vital.io import topics as t
 from vital.training.train import load_policy
 
-from .ros import now_ns, raw_publisher, raw_subscription, run
+from .ros import describe, now_ns, raw_publisher, raw_subscription, run
 
 
 class PolicyNode(Node):
     def __init__(self) -> None:
         super().__init__("policy_node")
-        self.declare_parameter("policy", "")
-        self.declare_parameter("noise_std", 0.0)
-        self.declare_parameter("rate_hz", 10.0)
-        self.declare_parameter("stale_after", 0.3)
-        self.declare_parameter("seed", 0)
-        self.declare_parameter("threads", 1)  # on 2 shared cores one thread is fastest (docs/benchmarks.md)
-        self.declare_parameter("plan_ahead", 2)  # ticks; DP's re-plan takes longer than one tick here
-        self.declare_parameter("observation_log", "")
-        self.declare_parameter("device", "auto")  # auto|cpu|cuda|cuda:N; auto = CUDA when available
-        self.declare_parameter("overrides", [""])  # key=value deployment settings, as `vital eval --set`
-        self.declare_parameter("autostart", False)  # command the arm from the start, without ~/enable
+        self.declare_parameter("policy", "", describe("`vital train` checkpoint to deploy (required)"))
+        self.declare_parameter("noise_std", 0.0, describe(
+            "std (m) of Gaussian noise on the goal positions (the paper's evaluation: 0.0025)", low=0.0, high=0.05))
+        self.declare_parameter("rate_hz", 10.0, describe("control rate, Hz", low=0.1, high=100.0))
+        self.declare_parameter("stale_after", 0.3, describe(
+            "s without a message after which a stream counts as missing (the arm holds)", low=0.01, high=10.0))
+        self.declare_parameter("seed", 0, describe(
+            "seed of the goal noise and of Diffusion Policy's sampling noise", low=0, high=2**31 - 1))
+        self.declare_parameter("threads", 1, describe(
+            "torch threads (one is fastest beside the simulator on 2 cores)", low=1, high=256))
+        self.declare_parameter("plan_ahead", 2, describe(
+            "ticks ahead that a chunk-queueing policy (DP) plans its next chunk on a worker thread", low=0, high=100))
+        self.declare_parameter("observation_log", "", describe(
+            "folder for step_NNNN.npz of each policy step (empty: none)"))
+        self.declare_parameter("device", "auto", describe("auto | cpu | cuda | cuda:N (auto: CUDA when available)"))
+        self.declare_parameter("overrides", [""], describe(
+            "key=value deployment settings of the checkpoint, as `vital eval --set`"))
+        self.declare_parameter("autostart", False, describe(
+            "command the arm from the start, without a call to ~/enable"))
         p = lambda name: self.get_parameter(name).value  # noqa: E731
         if not p("policy"):
             raise ValueError("policy_node: the policy parameter (a `vital train` checkpoint) is required")

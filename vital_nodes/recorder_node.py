@@ -27,19 +27,23 @@ from vital.io import lab_messages as lm
 from vital.io import messages as msg
 from vital.io import topics as t
 
-from .ros import now_ns, raw_publisher, raw_subscription, relative, run
+from .ros import describe, now_ns, raw_publisher, raw_subscription, relative, run
 
 
 class RecorderNode(Node):
     def __init__(self) -> None:
         super().__init__("recorder_node")
-        self.declare_parameter("out", "bags")
-        self.declare_parameter("task", "usb_plug")
-        self.declare_parameter("seed", 0)
-        self.declare_parameter("pad", "train")
-        self.declare_parameter("operator", "scripted")
-        self.declare_parameter("topics", list(t.RECORDED_TOPICS))
-        self.declare_parameter("episodes", 0)  # record at most this many (0: no limit)
+        self.declare_parameter("out", "bags", describe("bag root: episodes go to <out>/<task>/episode_NNNN"))
+        self.declare_parameter("task", "usb_plug", describe(
+            "task folder until the sim's ground truth names the episode's task"))
+        self.declare_parameter("seed", 0, describe(
+            "episode seed until the sim's ground truth names it", low=0, high=2**31 - 1))
+        self.declare_parameter("pad", "train", describe("gel pad until the sim's ground truth names it"))
+        self.declare_parameter("operator", "scripted", describe(
+            "who demonstrated (custom_data): scripted, keyboard, vr, ..."))
+        self.declare_parameter("topics", list(t.RECORDED_TOPICS), describe("topics to record"))
+        self.declare_parameter("episodes", 0, describe(
+            "record at most this many episodes (0: no limit)", low=0, high=1_000_000))
         p = lambda name: self.get_parameter(name).value  # noqa: E731
         self.root = Path(p("out"))
         self.facts = {"task": p("task"), "seed": p("seed"), "pad": p("pad"), "operator": p("operator")}

@@ -23,7 +23,7 @@ from vital.io import bags
 from vital.io import messages as msg
 from vital.io import topics as t
 
-from .ros import raw_publisher, relative, run
+from .ros import describe, raw_publisher, relative, run
 
 MODES = {"topics": None, "goals": (t.GOAL_POSE, t.GOAL_WIDTH)}
 
@@ -31,15 +31,18 @@ MODES = {"topics": None, "goals": (t.GOAL_POSE, t.GOAL_WIDTH)}
 class ReplayNode(Node):
     def __init__(self) -> None:
         super().__init__("replay_node")
-        self.declare_parameter("bag", "")
-        self.declare_parameter("rate", 1.0)
-        self.declare_parameter("loop", False)
-        self.declare_parameter("topics", [""])
-        self.declare_parameter("clock", False)
-        self.declare_parameter("mode", "topics")
-        self.declare_parameter("sim_node", "sim_node")
-        self.declare_parameter("wait", 10.0)  # seconds to wait for the sim's services / for subscribers
-        self.declare_parameter("wait_for_subscribers", 0)  # topics mode: play once each topic has this many
+        self.declare_parameter("bag", "", describe("episode bag folder to play"))
+        self.declare_parameter("rate", 1.0, describe("time scale (2.0: twice as fast)", low=0.01, high=100.0))
+        self.declare_parameter("loop", False, describe("start over at the end"))
+        self.declare_parameter("topics", [""], describe("topics to play (empty: all)"))
+        self.declare_parameter("clock", False, describe("publish /clock from the bag's time"))
+        self.declare_parameter("mode", "topics", describe(
+            "topics: play the bag; goals: reset sim_node to the bag's episode and play its goals"))
+        self.declare_parameter("sim_node", "sim_node", describe("name of the sim node that goals mode resets"))
+        self.declare_parameter("wait", 10.0, describe(
+            "s to wait for the sim's services or for subscribers", low=0.0, high=3600.0))
+        self.declare_parameter("wait_for_subscribers", 0, describe(
+            "topics mode: start once every topic has this many subscribers (0: at once)", low=0, high=1000))
         p = lambda name: self.get_parameter(name).value  # noqa: E731
         bag, self.rate, self.loop, mode = Path(p("bag")), p("rate"), p("loop"), p("mode")
         if mode not in MODES:

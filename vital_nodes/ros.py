@@ -8,6 +8,8 @@ import signal
 import threading
 
 import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -29,6 +31,21 @@ def message_class(msgtype: str):
     """The rclpy class of "pkg/msg/Name"."""
     package, kind, name = msgtype.split("/")
     return getattr(importlib.import_module(f"{package}.{kind}"), name)
+
+
+def describe(description: str, *, low: float | None = None, high: float | None = None,
+             runtime: bool = False) -> ParameterDescriptor:
+    """A parameter's descriptor: what it is (``ros2 param describe``), its range when it has one (an
+    int range when both ends are ints), and read-only unless ``runtime`` (changing it after start-up
+    would not take effect, or would be wrong)."""
+    descriptor = ParameterDescriptor(description=description, read_only=not runtime)
+    if low is not None and high is not None:
+        if isinstance(low, int) and isinstance(high, int):
+            descriptor.integer_range = [IntegerRange(from_value=low, to_value=high, step=0)]
+        else:
+            descriptor.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high),
+                                                                  step=0.0)]
+    return descriptor
 
 
 def relative(name: str) -> str:
@@ -60,7 +77,8 @@ def run(node_class, args=None) -> int:
 
     The signals only ask the loop to stop, so a callback in progress (a bag chunk being written)
     always completes before the node is destroyed. A ValueError while building the node (bad
-    parameters) is logged on one line and exits with 2.
+    parameters), or a parameter outside its declared range or type, is logged on one line and exits
+    with 2.
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1` prints where a node is stuck
@@ -72,7 +90,7 @@ def run(node_class, args=None) -> int:
         node = node_class()
         while not stop.is_set():
             rclpy.spin_once(node, timeout_sec=0.1)
-    except ValueError as error:
+    except (ValueError, ParameterException) as error:  # bad parameters: one line, exit 2
         rclpy.logging.get_logger(node_class.__name__).fatal(str(error))
         return 2
     except ExternalShutdownException:

@@ -37,7 +37,7 @@ from vital.io import lab_messages as lm
 from vital.io import messages as msg
 from vital.io import topics as t
 
-from .ros import now_ns, raw_publisher, raw_subscription, relative, run
+from .ros import describe, now_ns, raw_publisher, raw_subscription, relative, run
 
 STEP_NS = 100_000_000
 
@@ -67,19 +67,22 @@ class SimConfig:
             raise ValueError(f"sim_node: goal_timeout must be positive (seconds), got {self.goal_timeout}")
 
 
-RUNTIME_PARAMETERS = ("task", "seed", "pad", "auto_reset")  # the others are read at start-up only
-
-
 class SimNode(Node):
     def __init__(self) -> None:
         super().__init__("sim_node")
-        self.declare_parameter("task", "usb_plug")
-        self.declare_parameter("seed", 0)
-        self.declare_parameter("pad", "train")
-        self.declare_parameter("real_time", True)
-        self.declare_parameter("goal_timeout", 1.0)
-        self.declare_parameter("auto_reset", False)
-        self.declare_parameter("wait_for_nodes", [""])
+        self.declare_parameter("task", "usb_plug", describe(
+            f"task of the episode: {', '.join(TASKS)} (takes effect at the next reset)", runtime=True))
+        self.declare_parameter("seed", 0, describe(
+            "seed of the episode (takes effect at the next reset)", low=0, high=2**31 - 1, runtime=True))
+        self.declare_parameter("pad", "train", describe(
+            "gel pad of the episode: train or test (takes effect at the next reset)", runtime=True))
+        self.declare_parameter("real_time", True, describe(
+            "step every 100 ms of wall time (false: lockstep with the commander, with /clock)"))
+        self.declare_parameter("goal_timeout", 1.0, describe(
+            "lockstep: wall s to wait for a goal before stepping with the last one", low=0.001, high=3600.0))
+        self.declare_parameter("auto_reset", False, describe("start the next seed when an episode ends", runtime=True))
+        self.declare_parameter("wait_for_nodes", [""], describe(
+            "nodes that must subscribe before the first state is published"))
         p = lambda name: self.get_parameter(name).value  # noqa: E731
         self.config = SimConfig(p("task"), p("seed"), p("pad"), p("real_time"), p("goal_timeout"), p("auto_reset"))
         self.add_on_set_parameters_callback(self._check_parameters)
@@ -104,10 +107,8 @@ class SimNode(Node):
                                f"{'real time' if self.config.real_time else 'lockstep with its commander, with /clock'}")
 
     def _check_parameters(self, params) -> SetParametersResult:
+        """Runtime changes of the episode's task, seed and pad (the others are read-only)."""
         values = {p.name: p.value for p in params}
-        fixed = sorted(name for name in values if hasattr(self.config, name) and name not in RUNTIME_PARAMETERS)
-        if fixed:
-            return SetParametersResult(successful=False, reason=f"sim_node: {', '.join(fixed)} can only be set at start-up")
         try:
             check_episode(values.get("task", self.config.task), values.get("pad", self.config.pad))
         except ValueError as error:

@@ -21,7 +21,7 @@ from vital.io import messages as msg
 from vital_nodes import teleop
 from vital.io import topics as t
 
-from .ros import now_ns, raw_publisher, raw_subscription, run
+from .ros import describe, now_ns, raw_publisher, raw_subscription, run
 
 OPERATORS = ("scripted", "keyboard", "vr")
 
@@ -29,13 +29,14 @@ OPERATORS = ("scripted", "keyboard", "vr")
 class TeleopNode(Node):
     def __init__(self) -> None:
         super().__init__("teleop_node")
-        self.declare_parameter("operator", "scripted")
-        self.declare_parameter("rate_hz", 10.0)
-        self.declare_parameter("scale", 1.0)
-        self.declare_parameter("vr_host", "127.0.0.1")
-        self.declare_parameter("vr_port", 8765)
-        self.declare_parameter("vr_certfile", "")  # with vr_keyfile: HTTPS / WSS, which WebXR needs
-        self.declare_parameter("vr_keyfile", "")
+        self.declare_parameter("operator", "scripted", describe(f"{', '.join(OPERATORS)}"))
+        self.declare_parameter("rate_hz", 10.0, describe("keyboard and VR: goal rate, Hz", low=0.1, high=100.0))
+        self.declare_parameter("scale", 1.0, describe("controller motion to arm motion", low=0.01, high=100.0))
+        self.declare_parameter("vr_host", "127.0.0.1", describe("VR: address the WebSocket and WebXR page listen on"))
+        self.declare_parameter("vr_port", 8765, describe("VR: port", low=1, high=65535))
+        self.declare_parameter("vr_certfile", "", describe(
+            "VR: TLS certificate (with vr_keyfile: HTTPS / WSS, which WebXR needs)"))
+        self.declare_parameter("vr_keyfile", "", describe("VR: TLS key"))
         self.operator = self.get_parameter("operator").value
         if self.operator not in OPERATORS:
             raise ValueError(f"teleop_node: unknown operator {self.operator!r}; valid: {', '.join(OPERATORS)}")

@@ -2,11 +2,12 @@
 
     ros2 launch vital_nodes lab.launch.py task:=usb_plug [operator:=scripted|vr|none] [record:=true]
         [out:=bags] [seed:=0] [pad:=train] [height:=240] [width:=320] [camera_processes:=2]
-        [episodes:=0] [params_file:=<share>/config/lab.yaml]
+        [episodes:=0] [real_time:=true] [use_sim_time:=false] [params_file:=<share>/config/lab.yaml]
 
 The launch arguments are the fields of vital_nodes.bringup.BringupConfig and the processes come from
 vital_nodes.bringup.node_specs, so both start the same graph; each node also gets params_file (node
-defaults, overridden by the launch arguments). ros2 launch gives nodes no terminal, so
+defaults, overridden by the launch arguments). real_time:=false use_sim_time:=true runs the sim in
+lockstep with its commander, every other node on its /clock. ros2 launch gives nodes no terminal, so
 operator:=keyboard starts the graph without teleop: run the keyboard teleop in its own terminal with
 `ros2 run vital_nodes teleop_node --ros-args -p operator:=keyboard`.
 """
