@@ -110,7 +110,11 @@ class PolicyNode(Node):
                                    f"(std_srvs/SetBool) is called with true")
 
     def _on_message(self, topic: str, data: bytes) -> None:
-        self.latest[topic] = (time.monotonic(), msg.deserialize(data, t.TYPES[topic]))
+        try:
+            self.latest[topic] = (time.monotonic(), msg.deserialize(data, t.TYPES[topic]))
+        except Exception as error:  # noqa: BLE001 - bytes that are not the topic's CDR: drop them, say so
+            self.get_logger().warning(f"{topic}: dropped a message that does not deserialise ({error})",
+                                      throttle_duration_sec=1.0)
 
     def _on_reset(self, request, response):
         self._reset_policy()
@@ -162,7 +166,12 @@ class PolicyNode(Node):
             self.get_logger().info("every sensor stream is live; resuming the policy")
             self.holding, self._reported = False, []
             self._reset_policy()
-        obs = self._observation()
+        try:
+            obs = self._observation()
+        except ValueError as error:  # an undecodable frame: hold this tick, act on the next frame
+            self.get_logger().warning(f"holding for one tick: {error}", throttle_duration_sec=1.0)
+            self._publish(self._observation_state())
+            return
         action = np.asarray(self.policy.select_action(obs), dtype=float)
         goal = action.copy()
         if self.noise_std > 0:

@@ -16,7 +16,6 @@ every episode, so that each bag has them.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from rclpy.node import Node
@@ -77,7 +76,13 @@ class RecorderNode(Node):
         if self.max_episodes and self.finished >= self.max_episodes:
             return False, f"{self.finished} episodes recorded, the most asked for"
         path = bags.episode_dir(self.root, self.facts["task"])
-        self.writer = bags.EpisodeWriter(path, self.facts)
+        try:
+            self.writer = bags.EpisodeWriter(path, self.facts)
+        except OSError as error:  # a read-only or full disk, a path that is a file: say so and stay up
+            message = f"cannot create episode {path}: {error}"
+            self.get_logger().error(message)
+            self._publish_status("error", last=str(path), error=str(error))
+            return False, message
         for topic, data in self.latched.items():
             if self.writer is not None:
                 self._write(topic, data)
@@ -130,7 +135,11 @@ class RecorderNode(Node):
             self._failed(writer, error)
 
     def _on_truth(self, data: bytes) -> None:
-        truth = json.loads(msg.deserialize(data, t.TYPES[t.GROUND_TRUTH]).data)
+        try:
+            truth = lm.ground_truth_from_message(data)
+        except ValueError as error:  # one bad message loses nothing: the episode goes on
+            self.get_logger().warning(f"{t.GROUND_TRUTH}: ignored a message: {error}", throttle_duration_sec=1.0)
+            return
         episode = {"task": truth["task"], "seed": truth["seed"], "pad": truth["pad"]}
         if t.OBJECT_POSES in self.topics and truth["task"] in t.OBJECT_NAMES:  # a sim bag: name its object poses
             episode.update(lm.object_facts(truth["task"]))

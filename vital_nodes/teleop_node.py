@@ -9,7 +9,6 @@ recorder. Keyboard and VR sample at ``rate_hz`` once the first EE pose has arriv
 
 from __future__ import annotations
 
-import json
 import sys
 import termios
 import tty
@@ -65,7 +64,11 @@ class TeleopNode(Node):
             self.create_timer(1.0 / self.get_parameter("rate_hz").value, self._tick)
 
     def _on_truth(self, data: bytes) -> None:
-        truth = json.loads(msg.deserialize(data, t.TYPES[t.GROUND_TRUTH]).data)
+        try:
+            truth = lm.ground_truth_from_message(data)
+        except ValueError as error:  # one bad message: skip it, the next step brings another
+            self.get_logger().warning(f"{t.GROUND_TRUTH}: ignored a message: {error}", throttle_duration_sec=1.0)
+            return
         if self.clutch is None or truth["step"] == 0:
             self.clutch = teleop.Clutch(truth["state"]["goal"], scale=1.0)
         self._apply(self.source.sample(truth))

@@ -68,12 +68,45 @@ def observation_from_messages(messages: dict, cameras: tuple[str, ...] = (), tac
     obs = {"ee_pos": msg.pose_position(messages[t.EE_POSE]),
            "gripper_width": float(np.sum(messages[t.GRIPPER_STATES].position))}
     if cameras:
-        obs["images"] = {c: msg.compressed_to_array(messages[t.camera_compressed(c)]) for c in cameras}
+        obs["images"] = {c: _decoded(msg.compressed_to_array, messages, t.camera_compressed(c)) for c in cameras}
     if tactile:
-        obs["tactile"] = msg.image_to_array(messages[t.TACTILE_STRAIN])
+        obs["tactile"] = _decoded(msg.image_to_array, messages, t.TACTILE_STRAIN)
     if objects:
         obs["objects"] = msg.pose_array_to_array(messages[t.OBJECT_POSES])
     return obs
+
+
+#: what a /sim/ground_truth message holds (sim_node._publish), and in its "state" (Lab.privileged_state)
+GROUND_TRUTH_KEYS = ("task", "seed", "pad", "step", "stamp_ns", "success", "unrecoverable", "done", "reason", "state")
+GROUND_TRUTH_STATE_KEYS = ("ee_pos", "gripper_width", "goal", "objects", "step")
+
+
+def ground_truth_from_message(data: bytes) -> dict:
+    """The sim's ground truth from a /sim/ground_truth message's CDR bytes, or ValueError saying what
+    is wrong with it (not CDR of a String, not JSON, keys missing)."""
+    try:
+        text = msg.deserialize(data, t.TYPES[t.GROUND_TRUTH]).data
+    except Exception as error:  # noqa: BLE001 - rosbags raises several kinds on bytes that are not CDR
+        raise ValueError(f"not a std_msgs/String ({type(error).__name__}: {error})") from None
+    try:
+        truth = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise ValueError(f"not JSON ({error}): {text[:60]!r}") from None
+    if not isinstance(truth, dict) or not isinstance(truth.get("state"), dict):
+        raise ValueError(f"not a ground truth object with a state: {text[:60]!r}")
+    missing = [k for k in GROUND_TRUTH_KEYS if k not in truth] + \
+        [f"state.{k}" for k in GROUND_TRUTH_STATE_KEYS if k not in truth["state"]]
+    if missing:
+        raise ValueError(f"ground truth lacks {', '.join(missing)}")
+    return truth
+
+
+def _decoded(decode, messages: dict, topic: str) -> np.ndarray:
+    """``decode(messages[topic])``; a ValueError names the topic (an undecodable JPEG, say)."""
+    try:
+        return decode(messages[topic])
+    except ValueError as error:
+        raise ValueError(f"{topic}: {error}") from None
 
 
 def object_array(task: str, objects: dict) -> np.ndarray:

@@ -1,0 +1,73 @@
+"""A node survives one bad message, over real DDS: malformed ground truth in the recorder and the
+scripted teleop, an episode the recorder cannot create, an undecodable JPEG in policy_node. Each
+draws a warning that names it, and the node keeps running."""
+
+import json
+import time
+
+import numpy as np
+from std_srvs.srv import Trigger
+
+from ros_procs import call, monitor, node, stop, wait_for
+from vital.io import bags
+from vital.io import messages as msg
+from vital.io import topics as t
+
+
+def bag_of(path, messages, facts=None):
+    """An episode bag of (topic, CDR bytes) pairs, 100 ms apart."""
+    writer = bags.EpisodeWriter(path, facts or {"task": "cube_stack", "seed": 0})
+    for i, (topic, data) in enumerate(messages):
+        writer.write(topic, 1_000_000_000 + i * 100_000_000, data)
+    return writer.close()
+
+
+def test_recorder_and_teleop_survive_bad_ground_truth_and_an_episode_that_cannot_be_created(tmp_path):
+    blocked = tmp_path / "not_a_folder"
+    blocked.write_text("a file where the bag root should be")
+    recorder = node("recorder_node", f"out:={blocked}")
+    teleop = node("teleop_node")
+    bad = [msg.string("{not json"), msg.json_string({"task": "cube_stack", "state": {}}), b"\x00\x01\x02",
+           msg.json_string([1, 2])]
+    bag = bag_of(tmp_path / "bad_truth" / "episode_0000", [(t.GROUND_TRUTH, data) for data in bad])
+    replay = node("replay_node", f"bag:={bag}", "wait_for_subscribers:=2", "wait:=60.0")
+    assert replay.wait(90) == 0, replay.stdout.read()
+    response = call(t.RECORDER_START, Trigger, Trigger.Request(), check=False)
+    # under its task parameter's folder: no ground truth was good enough to name the episode
+    assert not response.success and f"cannot create episode {blocked}/usb_plug/episode_0000" in response.message
+    assert recorder.poll() is None and teleop.poll() is None  # both still up
+    recorder_log, teleop_log = stop(recorder, teleop)
+    for log in (recorder_log, teleop_log):
+        assert f"{t.GROUND_TRUTH}: ignored a message: not JSON" in log, log
+    assert "cannot create episode" in recorder_log
+
+
+def test_policy_node_holds_one_tick_for_an_undecodable_frame_and_goes_on(tiny_act, small_bags, tmp_path):
+    episode = sorted((small_bags / "usb_plug").glob("episode_*"))[0]
+    streams = [t.EE_POSE, t.GRIPPER_STATES, t.camera_compressed("wrist"), t.camera_compressed("front"),
+               t.TACTILE_STRAIN]
+    messages, wrist_frames = [], 0
+    for topic, _, data in bags.read_raw_messages(episode, streams):
+        if topic == t.camera_compressed("wrist"):
+            wrist_frames += 1
+            if wrist_frames == 15:  # a frame whose JPEG bytes are garbage, in a well-formed message
+                frame = msg.deserialize(data, t.TYPES[topic])
+                data = msg.serialize(type(frame)(header=frame.header, format=frame.format,
+                                                 data=np.frombuffer(b"not a jpeg" * 10, np.uint8)))
+        messages.append((topic, data))
+        if wrist_frames > 40:
+            break
+    writer = bags.EpisodeWriter(tmp_path / "bag" / "episode_0000", {"task": "usb_plug", "seed": 20})
+    for i, (topic, data) in enumerate(messages):  # five streams a step, 100 ms apart
+        writer.write(topic, 1_000_000_000 + (i // len(streams)) * 100_000_000, data)
+    bag = writer.close()
+    probe, out = monitor(tmp_path, [t.GOAL_POSE], duration=60)
+    policy = node("policy_node", f"policy:={tiny_act}", "autostart:=true", "stale_after:=1.0")
+    time.sleep(3.0)
+    replay = node("replay_node", f"bag:={bag}", "wait_for_subscribers:=1", "wait:=60.0")
+    assert replay.wait(90) == 0, replay.stdout.read()
+    assert policy.poll() is None  # still running
+    probe_log, policy_log = stop(probe, policy)
+    assert f"holding for one tick: {t.camera_compressed('wrist')}: compressed image" in policy_log, policy_log
+    goals = json.loads(out.read_text())[t.GOAL_POSE]
+    assert len(goals) > 20 and all(np.all(np.isfinite(g["position"])) for g in goals)
