@@ -379,3 +379,44 @@ def test_full_disk_ends_the_recorders_episode_and_keeps_finished_ones(tiny_disk)
     counts = {x["topic_metadata"]["name"]: x["message_count"]
               for x in bags.read_metadata(first)["topics_with_message_count"]}
     assert counts[t.TACTILE_STRAIN] > 5 and len(list(bags.read_messages(first))) == sum(counts.values())
+
+
+def test_a_flooded_recorder_loses_nothing_or_counts_exactly_what_it_lost(small_bags, tmp_path):
+    """Every stream of a recorded episode (six cameras, camera_info, the full-size strain map and
+    preview, state, TF, goals, object poses) replayed at 5x its rate into the recorder: per topic,
+    the messages recorded plus those it reports lost are exactly those sent, in order."""
+    from std_srvs.srv import Trigger
+
+    source = sorted((small_bags / "usb_plug").glob("episode_*"))[0]
+    sent: dict[str, list[bytes]] = {}
+    for topic, _, data in bags.read_raw_messages(source):
+        sent.setdefault(topic, []).append(data)
+    recorder = node("recorder_node", f"out:={tmp_path}", topics_param(sorted(sent)))
+    probe, status = monitor(tmp_path, [t.RECORDER_STATUS], duration=5)
+    assert probe.wait(60) == 0
+    call(t.RECORDER_START, Trigger, Trigger.Request())
+    replay = node("replay_node", f"bag:={source}", "rate:=5.0", "wait_for_subscribers:=1", "wait:=60.0")
+    assert replay.wait(180) == 0, replay.stdout.read()
+    call(t.RECORDER_STOP, Trigger, Trigger.Request())
+    episode = tmp_path / "usb_plug" / "episode_0000"
+    wait_for(lambda: bags.is_finished(episode), 120, "the recorder's writer thread to finish the bag")
+    log = stop(recorder)[0]
+
+    facts = bags.read_metadata(episode)["custom_data"]
+    lost = json.loads(facts["lost"])
+    recorded: dict[str, list[bytes]] = {}
+    for topic, _, data in bags.read_raw_messages(episode):
+        recorded.setdefault(topic, []).append(data)
+    for topic, messages in sent.items():
+        got = recorded.get(topic, [])
+        assert len(got) + lost.get(topic, 0) == len(messages), (topic, len(got), lost.get(topic, 0), len(messages))
+        # what arrived came in the order sent, unchanged (DDS may pad the CDR to 4 bytes and flag it
+        # in the encapsulation header: compare the payloads)
+        payload = lambda data: data[4:].rstrip(b"\0")  # noqa: E731
+        remaining = iter(map(payload, messages))
+        assert all(any(payload(data) == m for m in remaining) for data in got), topic
+    assert int(facts["lost_total"]) == sum(lost.values())
+    assert f"lost {facts['lost_total']}" in log
+    print(f"flood: {sum(map(len, sent.values()))} messages sent on {len(sent)} topics, "
+          f"{sum(map(len, recorded.values()))} recorded, {facts['lost_total']} lost ({facts['overflowed_total']} "
+          f"for want of queue room): {facts['lost']}")

@@ -12,6 +12,12 @@ the order of their poses (``objects`` in custom_data, vital.io.topics.OBJECT_NAM
 disk) ends the episode with an error; the finished episodes are separate files and stay intact.
 Latched topics (/tf_static, /robot_description: sent once) are kept and written at the start of
 every episode, so that each bag has them.
+
+Writing happens off the executor, on vital.io.recording's writer thread (a queue of 5 s of every
+stream), behind reliable subscriptions 100 deep; what was lost (publisher sequence gaps, a full
+queue) and the gaps in each stream go into the bag's custom_data and /recorder/status. Chunks reach
+the disk every second of wall time as well as on size, and the file is fsynced at the episode's end.
+A stop returns at once; the bag is finished when its metadata.yaml appears.
 """
 
 from __future__ import annotations
@@ -21,12 +27,14 @@ from pathlib import Path
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
-from vital.io import bags
+from vital.io import bags, recording
 from vital.io import lab_messages as lm
 from vital.io import messages as msg
 from vital.io import topics as t
 
 from .ros import describe, now_ns, raw_publisher, raw_subscription, relative, run
+
+RECORDER_DEPTH = 100  # per recorded topic: 10 s at the sim's rate, however long the executor is busy
 
 
 class RecorderNode(Node):
@@ -46,24 +54,28 @@ class RecorderNode(Node):
         p = lambda name: self.get_parameter(name).value  # noqa: E731
         self.root = Path(p("out"))
         self.facts = {"task": p("task"), "seed": p("seed"), "pad": p("pad"), "operator": p("operator")}
-        self.writer: bags.EpisodeWriter | None = None
+        self.episode: recording.Episode | None = None
         self.latched: dict[str, bytes] = {}  # the last message of each latched topic recorded
         self.facts_confirmed = False  # by a ground truth received since the start
         self.finished = 0
         self.max_episodes = p("episodes")
+        self.topics = list(p("topics"))
+        for topic in self.topics:
+            t.topic_type(topic)  # ValueError naming an unknown topic
+        self.status = raw_publisher(self, t.RECORDER_STATUS)
+        self.queue = recording.EpisodeQueue(recording.EpisodeQueue.capacity_for(self.topics), self._on_done)
         # the executor serves ready subscriptions in creation order: the episode's facts (ground
         # truth) before the "start" they caused, and that before the first goal sent with it
         raw_subscription(self, t.GROUND_TRUTH, self._on_truth)
         raw_subscription(self, t.TELEOP_EVENTS, self._on_event)
-        self.topics = list(p("topics"))
-        for topic in self.topics:
-            t.topic_type(topic)  # ValueError naming an unknown topic
-            raw_subscription(self, topic, lambda data, topic=topic: self._on_message(topic, data))
-        self.status = raw_publisher(self, t.RECORDER_STATUS)
+        for topic in self.topics:  # deep reliable queues: nothing a publisher sent is overwritten unread
+            raw_subscription(self, topic, lambda data, info, topic=topic: self._on_message(topic, data, info),
+                             depth=RECORDER_DEPTH)
         for name, handler in ((t.RECORDER_START, self.start), (t.RECORDER_STOP, self.stop),
                               (t.RECORDER_DISCARD, self.discard)):
             self.create_service(Trigger, relative(name),
                                 lambda request, response, handler=handler: self._serve(handler, response))
+        self.create_timer(1.0, self._every_second)
         self._publish_status("idle")
 
     def _serve(self, handler, response):
@@ -71,68 +83,71 @@ class RecorderNode(Node):
         return response
 
     def start(self) -> tuple[bool, str]:
-        if self.writer is not None:
-            return False, f"already recording {self.writer.path}"
+        if self.episode is not None:
+            return False, f"already recording {self.episode.path}"
         if self.max_episodes and self.finished >= self.max_episodes:
             return False, f"{self.finished} episodes recorded, the most asked for"
         path = bags.episode_dir(self.root, self.facts["task"])
         try:
-            self.writer = bags.EpisodeWriter(path, self.facts)
+            self.episode = recording.Episode(bags.EpisodeWriter(path, self.facts))
         except OSError as error:  # a read-only or full disk, a path that is a file: say so and stay up
             message = f"cannot create episode {path}: {error}"
             self.get_logger().error(message)
             self._publish_status("error", last=str(path), error=str(error))
             return False, message
         for topic, data in self.latched.items():
-            if self.writer is not None:
-                self._write(topic, data)
+            self.queue.put(self.episode, topic, now_ns(self), data)
         self.facts_confirmed = False
         self.get_logger().info(f"recording {path}")
         self._publish_status("recording")
         return True, str(path)
 
     def stop(self, success: str = "unknown") -> tuple[bool, str]:
-        if self.writer is None:
+        """Close the episode: its bag is finished once the writer thread has written what is queued."""
+        if self.episode is None:
             return False, "not recording"
-        writer, self.writer = self.writer, None
-        try:
-            writer.close(success=success)
-        except OSError as error:
-            return self._failed(writer, error)
+        episode, self.episode = self.episode, None
+        self.queue.close(episode, success=success)
         self.finished += 1
-        self.get_logger().info(f"saved {writer.path}: {writer.message_count} messages, success {success}")
-        self._publish_status("idle", last=str(writer.path))
-        return True, str(writer.path)
+        return True, str(episode.path)
 
     def discard(self) -> tuple[bool, str]:
-        if self.writer is None:
+        if self.episode is None:
             return False, "not recording"
-        writer, self.writer = self.writer, None
-        writer.discard()
-        self.get_logger().info(f"discarded {writer.path}")
-        self._publish_status("idle")
-        return True, f"discarded {writer.path}"
+        episode, self.episode = self.episode, None
+        self.queue.discard(episode)
+        return True, f"discarded {episode.path}"
 
-    def _failed(self, writer: bags.EpisodeWriter, error: OSError) -> tuple[bool, str]:
-        writer.abort()
-        message = f"episode {writer.path} ended by a write error ({error}); it stays unfinished"
-        self.get_logger().error(message)
-        self._publish_status("error", last=str(writer.path), error=str(error))
-        return False, message
+    def _on_done(self, kind: str, episode: recording.Episode, error: BaseException | None) -> None:
+        """The writer thread's report on an episode it saved, discarded or lost to a write error."""
+        if kind == "saved":
+            report = episode.report()
+            self.get_logger().info(f"saved {episode.path}: {episode.writer.message_count} messages, success "
+                                   f"{episode.writer.facts.get('success')}, lost {report['lost_total']}, "
+                                   f"gaps {report['gaps_total']}")
+            self._publish_status("idle", last=str(episode.path), lost=report["lost_total"], gaps=report["gaps_total"])
+        elif kind == "discarded":
+            self.get_logger().info(f"discarded {episode.path}")
+            self._publish_status("idle")
+        else:
+            self.get_logger().error(f"episode {episode.path} ended by a write error ({error}); it stays unfinished")
+            self._publish_status("error", last=str(episode.path), error=str(error))
 
-    def _on_message(self, topic: str, data: bytes) -> None:
+    def _on_message(self, topic: str, data: bytes, info: dict) -> None:
         if topic in t.LATCHED_TOPICS:  # sent once (tf_static, robot_description): every episode gets it
             self.latched[topic] = data
-        if self.writer is None:
-            return
-        self._write(topic, data)
+        if self.episode is not None and self.episode.failed.is_set():
+            self.episode = None  # a write error ended it (the writer thread said so)
+        if self.episode is not None:
+            self.queue.put(self.episode, topic, now_ns(self), data, info.get("publication_sequence_number"))
 
-    def _write(self, topic: str, data: bytes) -> None:
-        try:
-            self.writer.write(topic, now_ns(self), data)
-        except OSError as error:
-            writer, self.writer = self.writer, None
-            self._failed(writer, error)
+    def _every_second(self) -> None:
+        """Chunks reach the disk every second of wall time too, and the status shows the account."""
+        if self.episode is not None and not self.episode.failed.is_set():
+            self.queue.flush(self.episode)
+            report = self.episode.report()
+            self._publish_status("recording", current=str(self.episode.path), lost=report["lost_total"],
+                                 gaps=report["gaps_total"], backlog=self.queue.backlog())
 
     def _on_truth(self, data: bytes) -> None:
         try:
@@ -143,20 +158,20 @@ class RecorderNode(Node):
         episode = {"task": truth["task"], "seed": truth["seed"], "pad": truth["pad"]}
         if t.OBJECT_POSES in self.topics and truth["task"] in t.OBJECT_NAMES:  # a sim bag: name its object poses
             episode.update(lm.object_facts(truth["task"]))
-        if self.writer is None:  # facts of the episode about to be recorded
+        if self.episode is None:  # facts of the episode about to be recorded
             self.facts.update(episode)
         elif not self.facts_confirmed:
             self.facts_confirmed = True
-            if episode["task"] != self.writer.facts["task"]:  # opened under the wrong task's folder
-                self.get_logger().warning(f"the sim runs {episode['task']}, not {self.writer.facts['task']}: "
+            if episode["task"] != self.episode.writer.facts["task"]:  # opened under the wrong task's folder
+                self.get_logger().warning(f"the sim runs {episode['task']}, not {self.episode.writer.facts['task']}: "
                                           f"restarting the episode under {episode['task']}/")
-                self.writer.discard()
-                self.writer = None
+                self.queue.discard(self.episode)
+                self.episode = None
                 self.facts.update(episode)
                 self.start()
                 self.facts_confirmed = True
             else:
-                self.writer.update_facts(**episode)
+                self.queue.update_facts(self.episode, **episode)
 
     def _on_event(self, data: bytes) -> None:
         event = msg.deserialize(data, t.TYPES[t.TELEOP_EVENTS]).data
@@ -175,8 +190,9 @@ class RecorderNode(Node):
         self.status.publish(msg.json_string({"state": state, "finished": self.finished, **extra}))
 
     def destroy_node(self) -> None:
-        if self.writer is not None:  # shut down mid-episode: keep what was recorded
+        if self.episode is not None:  # shut down mid-episode: keep what was recorded
             self.stop(success="unknown")
+        self.queue.stop()  # writes everything queued before the node goes
         super().destroy_node()
 
 

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import rclpy
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
@@ -25,6 +26,7 @@ from vital.io import topics as t
 
 from .ros import describe, raw_publisher, relative, run
 
+REPLAY_DEPTH = 200
 MODES = {"topics": None, "goals": (t.GOAL_POSE, t.GOAL_WIDTH)}
 
 
@@ -54,7 +56,10 @@ class ReplayNode(Node):
         self.messages = [(topic, ns, data) for topic, ns, data in bags.read_raw_messages(bag, selected or None)]
         if not self.messages:
             raise ValueError(f"replay_node: bag {bag} has no messages on {list(selected) or 'any topic'}")
-        self.out = {topic: raw_publisher(self, topic) for topic in {m[0] for m in self.messages}}
+        # deep histories: a replay publishes in bursts (faster than recorded, or catching up after a stall),
+        # and a reliable keep-last writer overwrites what its readers have not acknowledged yet
+        self.out = {topic: raw_publisher(self, topic, depth=max(REPLAY_DEPTH, t.QOS[topic].depth))
+                    for topic in {m[0] for m in self.messages}}
         self.clock = raw_publisher(self, t.CLOCK) if p("clock") else None
         if mode == "goals":
             self._reset_sim(p("sim_node"), facts, p("wait"))
@@ -114,7 +119,10 @@ class ReplayNode(Node):
             if self.loop:
                 self._restart()
             elif elapsed > self.messages[-1][1] - self.bag_start + 1e9 * self.rate:
-                self.get_logger().info("done")  # after a second for the last reliable deliveries
+                # a second on, and once every reliable subscriber has acknowledged what it was sent
+                for publisher in self.out.values():
+                    publisher.wait_for_all_acked(Duration(seconds=10))
+                self.get_logger().info("done")
                 raise SystemExit(0)
 
 

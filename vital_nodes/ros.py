@@ -56,14 +56,22 @@ def relative(name: str) -> str:
     return name if name in topics.ABSOLUTE_NAMES else name.lstrip("/")
 
 
-def raw_publisher(node: Node, topic: str):
-    """A publisher of ``topic``'s type that takes the CDR bytes built by vital.io.messages."""
-    return node.create_publisher(message_class(topics.topic_type(topic)), relative(topic), qos(topic))
+def raw_publisher(node: Node, topic: str, depth: int | None = None):
+    """A publisher of ``topic``'s type that takes the CDR bytes built by vital.io.messages;
+    ``depth`` overrides the topic's history depth."""
+    profile = qos(topic)
+    if depth is not None:
+        profile.depth = depth
+    return node.create_publisher(message_class(topics.topic_type(topic)), relative(topic), profile)
 
 
-def raw_subscription(node: Node, topic: str, callback):
-    """``callback(data: bytes)`` with each message's CDR bytes, unchanged."""
-    return node.create_subscription(message_class(topics.topic_type(topic)), relative(topic), callback, qos(topic),
+def raw_subscription(node: Node, topic: str, callback, depth: int | None = None):
+    """``callback(data: bytes)`` with each message's CDR bytes, unchanged (or ``callback(data, info)``
+    with rmw's message info: stamps and sequence numbers). ``depth`` overrides the topic's queue depth."""
+    profile = qos(topic)
+    if depth is not None:
+        profile.depth = depth
+    return node.create_subscription(message_class(topics.topic_type(topic)), relative(topic), callback, profile,
                                     raw=True)
 
 

@@ -114,6 +114,13 @@ class EpisodeWriter:
         self.start_ns = log_ns if self.start_ns is None else min(self.start_ns, log_ns)
         self.end_ns = max(self.end_ns, log_ns)
 
+    def flush(self) -> None:
+        """End the chunk in progress and hand it to the OS now (the recorder does every second of
+        wall time too, so a paused graph's last messages reach the disk)."""
+        if self._chunk_start_ns is not None:
+            self._mcap.flush()
+            self._chunk_start_ns = None
+
     @property
     def message_count(self) -> int:
         return sum(t.count for t in self._topics.values())

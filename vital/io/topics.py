@@ -24,7 +24,9 @@ class Qos:
     depth: int = 10
 
 
-SENSOR_QOS = Qos(reliability="reliable", depth=5)  # reliable: the recorder must not lose frames
+# Reliable, so the recorder loses no frame; 2 s deep, because a reliable keep-last writer overwrites
+# what a reader has not acknowledged yet once its history is full (a busy recorder, a burst)
+SENSOR_QOS = Qos(reliability="reliable", depth=20)
 # Goals are small and a lockstep sim (or a replay into one) must execute every one in order: a
 # reliable writer's keep-last history overwrites samples a slow reader has not acknowledged yet, so
 # 10 s of goals at 10 Hz keep a loaded machine from skipping any.
