@@ -6,6 +6,7 @@ import json
 import time
 
 import numpy as np
+import pytest
 from std_srvs.srv import Trigger
 
 from ros_procs import call, monitor, node, stop, wait_for
@@ -42,7 +43,9 @@ def test_recorder_and_teleop_survive_bad_ground_truth_and_an_episode_that_cannot
     assert "cannot create episode" in recorder_log
 
 
-def test_policy_node_holds_one_tick_for_an_undecodable_frame_and_goes_on(tiny_act, small_bags, tmp_path):
+def test_policy_node_holds_one_tick_for_an_undecodable_frame_and_goes_on(request, small_bags, tmp_path):
+    pytest.importorskip("torch", reason="policy_node needs the learning extra")
+    tiny_act = request.getfixturevalue("tiny_act")
     episode = sorted((small_bags / "usb_plug").glob("episode_*"))[0]
     streams = [t.EE_POSE, t.GRIPPER_STATES, t.camera_compressed("wrist"), t.camera_compressed("front"),
                t.TACTILE_STRAIN]

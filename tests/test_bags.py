@@ -243,15 +243,14 @@ def test_a_stacking_demo_goes_on_past_the_success_with_the_hand_open(tmp_path):
     from sim_bridge.tasks.stacking import CubeStack
     from vital.io.collect import collect
     from vital.data.dataset import Preprocessing, load_episodes
-    from vital.training.train import make_config
 
     (result,) = collect("cube_stack", 1, tmp_path, first_seed=0, height=24, width=32, progress=False)
     facts = bags.read_metadata(result["path"])["custom_data"]
     tail = CubeStack.record_after_success
     assert facts["success"] == "True" and tail > 0
     assert int(facts["steps"]) == int(facts["outcome_step"]) + tail
-    config = make_config("act", "cpu", "vision", overrides=["cameras=wrist", "image_size=24x32"])
-    (episode,) = load_episodes(tmp_path / "cube_stack", Preprocessing.of(config), tmp_path / "cache")
+    prep = Preprocessing(cameras=("wrist",), image_size=(24, 32), tactile=False)
+    (episode,) = load_episodes(tmp_path / "cube_stack", prep, tmp_path / "cache")
     assert len(episode) == int(facts["steps"])
     assert (episode.goal[-tail:, 3] > 0.01).all()  # the goal is open
     assert episode.state[-1, 3] > episode.state[int(facts["outcome_step"]) - 1, 3] + 0.01  # and so is the hand

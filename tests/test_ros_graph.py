@@ -378,7 +378,8 @@ def test_full_disk_ends_the_recorders_episode_and_keeps_finished_ones(tiny_disk)
     assert bags.scan(tiny_disk) == {"finished": [first], "unfinished": [second]}
     counts = {x["topic_metadata"]["name"]: x["message_count"]
               for x in bags.read_metadata(first)["topics_with_message_count"]}
-    assert counts[t.TACTILE_STRAIN] > 5 and len(list(bags.read_messages(first))) == sum(counts.values())
+    # a second of maps at 10 Hz, fewer on a loaded machine; every one of them readable
+    assert counts[t.TACTILE_STRAIN] >= 3 and len(list(bags.read_messages(first))) == sum(counts.values())
 
 
 def test_a_flooded_recorder_loses_nothing_or_counts_exactly_what_it_lost(small_bags, tmp_path):

@@ -16,6 +16,8 @@ from .. import train_alone
 from . import lab, learning, recording
 
 GROUPS = (lab.add_commands, recording.add_commands, learning.add_commands)
+#: top-level modules of the `learning` extra (pyproject.toml): without them only those commands fail
+LEARNING_MODULES = ("torch", "diffusers", "sklearn", "scipy", "matplotlib", "tensorboard", "imageio", "imageio_ffmpeg")
 
 
 def build_parser(extra: Sequence[Callable] = ()) -> argparse.ArgumentParser:
@@ -37,4 +39,10 @@ def main(argv: list[str] | None = None, extra: Sequence[Callable] = ()) -> int:
         return args.func(args)
     except ValueError as error:
         print(f"vital: error: {error}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as error:
+        if error.name not in LEARNING_MODULES:
+            raise
+        print(f"vital: error: `vital {args.command}` needs the learning extra ({error.name} is not installed): "
+              f"pip install 'vital-lab[learning]'", file=sys.stderr)
         return 2
