@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from std_srvs.srv import Trigger
 
-from ros_procs import call, monitor, node, stop, wait_for
+from ros_procs import call, monitor, node, stop
 from vital.io import bags
 from vital.io import messages as msg
 from vital.io import topics as t
