@@ -11,7 +11,8 @@ VR WebSocket protocol (``VrSource``): the client sends one JSON text message per
     {"position": [x, y, z], "clutch": true, "trigger": 0.7, "buttons": ["a"]}
 
 position in metres in any fixed frame (x forward, y left, z up), trigger 0..1, buttons any of
-"start", "a" (success), "b" (failure), "discard", as pressed in that frame. WebXR gamepad buttons
+"start", "a" (success), "b" (failure), "discard", as pressed in that frame (the schema, with its
+types checked rather than coerced, is ``VR_FIELDS``; at most ``MAX_MESSAGE_CHARS`` characters). WebXR gamepad buttons
 map as: 0 trigger, 1 grip = clutch, 4 A/X = "a", 5 B/Y = "b". The server answers each message
 with {"goal": [x, y, z, width], "engaged": bool}, or {"error": "..."} naming what is wrong with it.
 ``python -m vital_nodes.teleop --vr-client URL`` is a test client that sends a short scripted motion. A plain
@@ -28,6 +29,7 @@ import select
 import ssl
 import sys
 import threading
+import time
 from dataclasses import dataclass, field
 from http import HTTPStatus
 from pathlib import Path
@@ -143,41 +145,87 @@ class KeyboardSource:
         return out
 
 
+#: The VR message schema: field -> (what it must be, required). Anything else is refused.
+VR_FIELDS = {
+    "position": ("3 finite numbers, metres", True),
+    "clutch": ("true or false", False),
+    "trigger": ("a number from 0 (open) to 1 (closed)", False),
+    "buttons": (f"a list of at most {len(EVENTS)} of {', '.join(EVENTS)}", False),
+    "takeover": ("true: take the controls from the operator connected now", False),
+}
+MAX_MESSAGE_CHARS = 4096  # a controller frame is ~100 characters
+
+
+def _number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and bool(np.isfinite(value))
+
+
 def parse_vr_message(text: str) -> ControllerSample:
-    """A ControllerSample from one VR JSON message, or ValueError naming what is wrong."""
+    """A ControllerSample from one VR JSON message (``VR_FIELDS``), or ValueError naming the field
+    and what it must be: types are checked, not coerced (``"clutch": "false"`` is refused, not true)."""
+    if len(text) > MAX_MESSAGE_CHARS:
+        raise ValueError(f"VR message of {len(text)} characters refused: at most {MAX_MESSAGE_CHARS}")
     try:
         data = json.loads(text)
-        position = np.asarray(data["position"], dtype=float)
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as error:
+    except (json.JSONDecodeError, TypeError) as error:
         raise ValueError(f"VR message must be JSON with a 3-number 'position': {error}") from None
-    if position.shape != (3,) or not np.all(np.isfinite(position)):
-        raise ValueError(f"VR message 'position' must be 3 finite numbers, got {data['position']!r}")
-    buttons = list(data.get("buttons", []))
+    if not isinstance(data, dict):
+        raise ValueError(f"VR message must be a JSON object, got {type(data).__name__}")
+    unknown = sorted(set(data) - set(VR_FIELDS))
+    if unknown:
+        raise ValueError(f"VR message has unknown fields {unknown}; valid: {', '.join(VR_FIELDS)}")
+    if "position" not in data:
+        raise ValueError("VR message must be JSON with a 3-number 'position'")
+    position = data["position"]
+    if not (isinstance(position, list) and len(position) == 3 and all(map(_number, position))):
+        raise ValueError(f"VR message 'position' must be 3 finite numbers, got {position!r}")
+    clutch = data.get("clutch", False)
+    if not isinstance(clutch, bool):
+        raise ValueError(f"VR message 'clutch' must be true or false, got {clutch!r}")
+    trigger = data.get("trigger", 0.0)
+    if not (_number(trigger) and 0.0 <= trigger <= 1.0):
+        raise ValueError(f"VR message 'trigger' must be a number from 0 to 1, got {trigger!r}")
+    buttons = data.get("buttons", [])
+    if not (isinstance(buttons, list) and len(buttons) <= len(EVENTS) and all(isinstance(b, str) for b in buttons)):
+        raise ValueError(f"VR message 'buttons' must be {VR_FIELDS['buttons'][0]}, got {buttons!r}")
     unknown = sorted(set(buttons) - set(EVENTS))
     if unknown:
         raise ValueError(f"VR message has unknown buttons {unknown}; valid: {', '.join(EVENTS)}")
-    return ControllerSample(position, bool(data.get("clutch", False)), float(data.get("trigger", 0.0)), buttons)
+    return ControllerSample(np.array(position, dtype=float), clutch, float(trigger), list(buttons))
 
 
 class VrSource:
     """A VR controller streamed over a WebSocket (protocol in the module docstring), and the WebXR page
     at the same address. The server runs in a thread; ``sample`` returns the latest pose with the
-    buttons pressed since the last call. With ``certfile`` (and ``keyfile``) it speaks HTTPS / WSS."""
+    buttons pressed since the last call. With ``certfile`` (and ``keyfile``) it speaks HTTPS / WSS.
+
+    Safety: one operator at a time (a second client is answered "busy" until it sends
+    ``{"takeover": true}``, which disconnects the first); a deadman releases the clutch, so the arm
+    holds, when no valid message came for ``deadman_s`` or the operator disconnected; a position jump
+    of more than ``max_jump_m`` between consecutive messages is refused; more than ``max_rate_hz``
+    messages a second are refused; each refusal is an ``{"error": ...}`` answer and the connection
+    stays up."""
 
     PAGE = Path(__file__).with_name("webxr.html")
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 8765, certfile: str = "", keyfile: str = "") -> None:
+    def __init__(self, host: str = "127.0.0.1", port: int = 8765, certfile: str = "", keyfile: str = "",
+                 deadman_s: float = 0.3, max_jump_m: float = 0.06, max_rate_hz: float = 120.0) -> None:
         from websockets.sync.server import serve
 
+        self.deadman_s, self.max_jump_m, self.max_rate_hz = deadman_s, max_jump_m, max_rate_hz
         self.latest = ControllerSample(np.zeros(3), clutch=False, trigger=0.0)
+        self.received_at = -np.inf  # monotonic time of the operator's last valid message
         self.buttons: queue.SimpleQueue[str] = queue.SimpleQueue()
         self.goal = [0.0] * 4
         self.engaged = False
+        self.operator = None  # the connection that holds the controls
+        self.lock = threading.Lock()
         context = None
         if certfile:
             context = ssl.create_default_context(ssl.Purpose.CLIENT_AUTH)
             context.load_cert_chain(certfile, keyfile or None)
-        self.server = serve(self._client, host, port, ssl=context, process_request=self._page)
+        self.server = serve(self._client, host, port, ssl=context, process_request=self._page,
+                            max_size=64 * MAX_MESSAGE_CHARS)
         self.port = self.server.socket.getsockname()[1]
         threading.Thread(target=self.server.serve_forever, daemon=True).start()
 
@@ -190,24 +238,74 @@ class VrSource:
         response.headers["Content-Type"] = "text/html; charset=utf-8"
         return response
 
-    def _client(self, websocket) -> None:
-        for text in websocket:
+    def _claim(self, websocket, text: str) -> bool:
+        """Whether ``websocket`` holds the controls, taking them if free or asked for by takeover."""
+        with self.lock:
+            if self.operator is websocket:
+                return True
+            takeover = False
             try:
-                sample = parse_vr_message(text)
-            except ValueError as error:
-                websocket.send(json.dumps({"error": str(error)}))
-                continue
-            for button in sample.buttons:
-                self.buttons.put(button)
-            self.latest = sample
-            websocket.send(json.dumps({"goal": list(self.goal), "engaged": self.engaged}))
+                takeover = json.loads(text).get("takeover") is True
+            except (json.JSONDecodeError, AttributeError, TypeError):
+                pass
+            if self.operator is not None and not takeover:
+                return False
+            previous, self.operator = self.operator, websocket
+            self.latest = ControllerSample(self.latest.position, clutch=False, trigger=self.latest.trigger)
+            self.received_at = -np.inf  # a new operator starts with the clutch released
+        if previous is not None:
+            try:
+                previous.send(json.dumps({"error": "taken over by another client"}))
+                previous.close()
+            except Exception:  # noqa: BLE001 - it may be gone already
+                pass
+        return True
+
+    def _client(self, websocket) -> None:
+        window = []  # arrival times of the last second's messages
+        try:
+            for text in websocket:
+                now = time.monotonic()
+                window = [t for t in window if now - t < 1.0] + [now]
+                if len(window) > self.max_rate_hz:
+                    websocket.send(json.dumps({"error": f"more than {self.max_rate_hz:g} messages a second: refused"}))
+                    continue
+                if not self._claim(websocket, text if isinstance(text, str) else ""):
+                    websocket.send(json.dumps({"error": "busy: another operator has the controls; send "
+                                                        '{"takeover": true} to take them'}))
+                    continue
+                try:
+                    if not isinstance(text, str):
+                        raise ValueError("VR messages are JSON text, not binary frames")
+                    sample = parse_vr_message(text)
+                    self._check_jump(sample)
+                except ValueError as error:
+                    websocket.send(json.dumps({"error": str(error)}))
+                    continue
+                for button in sample.buttons:
+                    self.buttons.put(button)
+                self.latest, self.received_at = sample, now
+                websocket.send(json.dumps({"goal": list(self.goal), "engaged": self.engaged}))
+        finally:
+            with self.lock:
+                if self.operator is websocket:  # the deadman: the operator is gone
+                    self.operator, self.received_at = None, -np.inf
+
+    def _check_jump(self, sample: ControllerSample) -> None:
+        last = self.latest
+        if sample.clutch and last.clutch and np.isfinite(self.received_at):
+            jump = float(np.linalg.norm(sample.position - last.position))
+            if jump > self.max_jump_m:
+                raise ValueError(f"position jumped {jump:.3f} m since the last message (at most {self.max_jump_m} m):"
+                                 f" refused; release the clutch to re-grip")
 
     def sample(self, truth=None) -> ControllerSample:
         buttons = []
         while not self.buttons.empty():
             buttons.append(self.buttons.get())
         s = self.latest
-        return ControllerSample(s.position.copy(), s.clutch, s.trigger, buttons)
+        alive = time.monotonic() - self.received_at <= self.deadman_s
+        return ControllerSample(s.position.copy(), s.clutch and alive, s.trigger, buttons)
 
     def close(self) -> None:
         self.server.shutdown()
@@ -215,8 +313,6 @@ class VrSource:
 
 def vr_test_client(url: str, frames: int = 30, period: float = 0.1) -> list[dict]:
     """Send a short motion: engage, move 3 cm along +x closing the gripper, press "a", release."""
-    import time
-
     from websockets.sync.client import connect
 
     replies = []

@@ -1,0 +1,107 @@
+"""The VR teleop server over a real WebSocket: every message validated, one operator at a time with
+an explicit takeover, a deadman that releases the clutch, pose jumps and floods refused; a refusal
+is an error answer and the connection stays up."""
+
+import json
+import time
+
+import numpy as np
+import pytest
+from websockets.sync.client import connect
+
+from vital_nodes.teleop import MAX_MESSAGE_CHARS, VrSource
+
+
+@pytest.fixture
+def server():
+    source = VrSource(port=0)
+    yield source, f"ws://127.0.0.1:{source.port}"
+    source.close()
+
+
+def frame(x=0.0, clutch=True, trigger=0.0, **extra) -> str:
+    return json.dumps({"position": [x, 0.0, 0.0], "clutch": clutch, "trigger": trigger, **extra})
+
+
+@pytest.mark.parametrize("bad, reason", [
+    ('{"position": [0, 0, 0], "trigger": "x"}', "'trigger' must be a number from 0 to 1"),
+    ('{"position": [0, 0, 0], "trigger": NaN}', "'trigger' must be a number from 0 to 1"),
+    ('{"position": [0, 0, 0], "trigger": 1.5}', "'trigger' must be a number from 0 to 1"),
+    ('{"position": [0, 0, 0], "clutch": "false"}', "'clutch' must be true or false"),
+    ('{"position": [0, true, 0]}', "'position' must be 3 finite numbers"),
+    ('{"position": [0, 0, Infinity]}', "'position' must be 3 finite numbers"),
+    ('{"position": [0, 0]}', "'position' must be 3 finite numbers"),
+    ('{"position": [0, 0, 0], "buttons": "a"}', "'buttons' must be a list"),
+    ('{"position": [0, 0, 0], "buttons": ["self-destruct"]}', "unknown buttons ['self-destruct']"),
+    ('{"position": [0, 0, 0], "speed": 9}', "unknown fields ['speed']"),
+    ('[1, 2, 3]', "must be a JSON object"),
+    ("{not json", "must be JSON"),
+    (json.dumps({"position": [0, 0, 0], "buttons": [], "pad": "x" * MAX_MESSAGE_CHARS}), "characters refused"),
+])
+def test_a_bad_message_is_answered_and_dropped_and_the_connection_stays_up(server, bad, reason):
+    source, url = server
+    with connect(url) as ws:
+        ws.send(frame(0.0, clutch=True, trigger=0.2))
+        assert "goal" in json.loads(ws.recv())
+        ws.send(bad)
+        assert reason in json.loads(ws.recv())["error"]
+        sample = source.sample()
+        assert sample.clutch and sample.trigger == 0.2  # nothing of the bad message reached the controls
+        ws.send(frame(0.001, clutch=True, trigger=0.3))
+        assert "goal" in json.loads(ws.recv())  # still connected, still served
+        assert source.sample().trigger == 0.3
+
+
+def test_the_deadman_releases_the_clutch_on_silence_and_on_disconnect(server):
+    source, url = server
+    with connect(url) as ws:
+        ws.send(frame(clutch=True))
+        ws.recv()
+        assert source.sample().clutch
+        time.sleep(source.deadman_s + 0.15)
+        assert not source.sample().clutch  # silence: released, the arm holds
+        ws.send(frame(0.001, clutch=True))
+        ws.recv()
+        assert source.sample().clutch
+    time.sleep(0.1)
+    assert not source.sample().clutch  # disconnected
+    assert source.operator is None
+
+
+def test_a_pose_jump_is_refused(server):
+    source, url = server
+    with connect(url) as ws:
+        ws.send(frame(0.0, clutch=True))
+        ws.recv()
+        ws.send(frame(0.10, clutch=True))  # 10 cm in one message
+        assert "position jumped 0.100 m" in json.loads(ws.recv())["error"]
+        np.testing.assert_allclose(source.sample().position, [0.0, 0.0, 0.0])
+        ws.send(frame(0.10, clutch=False))  # released: the controller may be anywhere
+        assert "goal" in json.loads(ws.recv())
+
+
+def test_one_operator_at_a_time_and_an_explicit_takeover(server):
+    source, url = server
+    with connect(url) as first, connect(url) as second:
+        first.send(frame(0.0))
+        first.recv()
+        second.send(frame(0.5))
+        assert json.loads(second.recv())["error"].startswith("busy: another operator has the controls")
+        np.testing.assert_allclose(source.sample().position, [0.0, 0.0, 0.0])
+        second.send(frame(0.5, takeover=True))
+        assert "goal" in json.loads(second.recv())
+        assert json.loads(first.recv())["error"] == "taken over by another client"
+        np.testing.assert_allclose(source.sample().position, [0.5, 0.0, 0.0])
+        second.send(frame(0.501))
+        assert "goal" in json.loads(second.recv())
+
+
+def test_a_flood_is_refused_beyond_the_rate_cap(server):
+    source, url = server
+    with connect(url) as ws:
+        for i in range(200):
+            ws.send(frame(0.0001 * i))
+        replies = [json.loads(ws.recv()) for _ in range(200)]
+    refused = [r for r in replies if "error" in r]
+    assert refused and all("messages a second: refused" in r["error"] for r in refused)
+    assert len(replies) - len(refused) <= source.max_rate_hz
