@@ -3,6 +3,7 @@
 import json
 import shutil
 import signal
+import ssl
 import subprocess
 import threading
 import time
@@ -314,30 +315,34 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_vr_teleop_over_websocket_moves_the_arm_and_labels_the_episode(tmp_path):
+def test_vr_teleop_over_websocket_moves_the_arm_and_labels_the_episode(tmp_path, monkeypatch):
     from websockets.sync.client import connect
 
     from vital_nodes.teleop import vr_test_client
 
     port = _free_port()
+    # HTTPS by default: the node makes its certificate on first start, kept under VITAL_CONFIG (where
+    # this test's clients find it to trust)
+    monkeypatch.setenv("VITAL_CONFIG", str(tmp_path / "config"))
     sim = node("sim_node", "task:=cube_stack")
     teleop = node("teleop_node", "operator:=vr", f"vr_port:={port}")
     probe, out = monitor(tmp_path, [t.EE_POSE, t.GOAL_POSE, t.TELEOP_EVENTS], duration=120)
-    url = f"ws://127.0.0.1:{port}"
+    url = f"wss://localhost:{port}"
+    trusted = lambda: ssl.create_default_context(cafile=str(tmp_path / "config" / "vr" / "cert.pem"))  # noqa: E731
 
     def teleop_ready() -> bool:  # the server answers, and its goal is anchored at the arm
         try:
-            with connect(url, open_timeout=1) as ws:
+            with connect(url, open_timeout=1, ssl=trusted()) as ws:
                 ws.send(json.dumps({"position": [0, 0, 0]}))
                 return any(json.loads(ws.recv())["goal"])
-        except OSError:
+        except OSError:  # not up yet, or its certificate not yet written
             return False
 
     wait_for(teleop_ready, 60, "the VR teleop to serve its WebSocket with the arm's pose")
     wait_matched(out)  # else the "start" event can go out before the monitor hears the teleop node
-    with urllib.request.urlopen(f"http://127.0.0.1:{port}/") as page:  # the WebXR page, same address
+    with urllib.request.urlopen(f"https://localhost:{port}/", context=trusted()) as page:  # the WebXR page
         assert page.headers["Content-Type"].startswith("text/html") and b"immersive-vr" in page.read()
-    with connect(url) as ws:  # bad input gets a one-line error naming the problem
+    with connect(url, ssl=trusted()) as ws:  # bad input gets a one-line error naming the problem
         ws.send(json.dumps({"position": [0, 0]}))
         assert "'position' must be 3 finite numbers" in json.loads(ws.recv())["error"]
     replies = vr_test_client(url, frames=30, period=0.1)

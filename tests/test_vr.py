@@ -14,7 +14,7 @@ from vital_nodes.teleop import MAX_MESSAGE_CHARS, VrSource
 
 @pytest.fixture
 def server():
-    source = VrSource(port=0)
+    source = VrSource(port=0, tls=False)  # plain ws on loopback (TLS, tokens and Origins: the last tests)
     yield source, f"ws://127.0.0.1:{source.port}"
     source.close()
 
@@ -105,3 +105,55 @@ def test_a_flood_is_refused_beyond_the_rate_cap(server):
     refused = [r for r in replies if "error" in r]
     assert refused and all("messages a second: refused" in r["error"] for r in refused)
     assert len(replies) - len(refused) <= source.max_rate_hz
+
+
+def test_https_with_a_certificate_made_on_first_start_and_kept(tmp_path, monkeypatch):
+    import ssl
+    import urllib.request
+
+    monkeypatch.setenv("VITAL_CONFIG", str(tmp_path))
+    source = VrSource(port=0)  # TLS is the default
+    cert = tmp_path / "vr" / "cert.pem"
+    try:
+        assert source.url == f"https://localhost:{source.port}/" and cert.exists()
+        assert (tmp_path / "vr" / "key.pem").stat().st_mode & 0o077 == 0  # the key is its owner's alone
+        trusted = ssl.create_default_context(cafile=str(cert))  # verifies the chain and the name localhost
+        with urllib.request.urlopen(source.url, context=trusted) as page:
+            assert b"immersive-vr" in page.read()
+        with connect(f"wss://localhost:{source.port}", ssl=trusted) as ws:
+            ws.send(frame())
+            assert "goal" in json.loads(ws.recv())
+    finally:
+        source.close()
+    made = cert.read_bytes()
+    again = VrSource(port=0)
+    again.close()
+    assert cert.read_bytes() == made  # kept: a headset that accepted it once keeps it
+
+
+def test_off_loopback_a_token_is_required_and_the_origin_must_be_the_pages(tmp_path, monkeypatch):
+    import urllib.error
+    import urllib.request
+
+    from websockets.exceptions import InvalidStatus
+
+    source = VrSource(host="0.0.0.0", port=0, tls=False)
+    try:
+        assert source.token and source.url.endswith(f"?token={source.token}")
+        base = f"127.0.0.1:{source.port}"
+        with pytest.raises(urllib.error.HTTPError, match="403"):
+            urllib.request.urlopen(f"http://{base}/")
+        with urllib.request.urlopen(f"http://{base}/?token={source.token}") as page:
+            assert b"immersive-vr" in page.read()
+        for url, origin in ((f"ws://{base}/", f"http://{base}"),                       # no token
+                            (f"ws://{base}/?token=wrong", f"http://{base}"),           # a wrong one
+                            (f"ws://{base}/?token={source.token}", "https://evil.example"),  # another site
+                            (f"ws://{base}/?token={source.token}", None)):             # no Origin off loopback
+            with pytest.raises(InvalidStatus, match="403"):
+                connect(url, origin=origin)
+        with connect(f"ws://{base}/?token={source.token}", origin=f"http://{base}") as ws:
+            ws.send(frame())
+            assert "goal" in json.loads(ws.recv())
+        assert source.sample().clutch  # only the accepted client reached the controls
+    finally:
+        source.close()

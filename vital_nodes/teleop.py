@@ -16,8 +16,9 @@ types checked rather than coerced, is ``VR_FIELDS``; at most ``MAX_MESSAGE_CHARS
 map as: 0 trigger, 1 grip = clutch, 4 A/X = "a", 5 B/Y = "b". The server answers each message
 with {"goal": [x, y, z, width], "engaged": bool}, or {"error": "..."} naming what is wrong with it.
 ``python -m vital_nodes.teleop --vr-client URL`` is a test client that sends a short scripted motion. A plain
-HTTP GET of the same address serves a WebXR page (vital_nodes/webxr.html) that streams the right controller
-of a headset; WebXR needs HTTPS there, so give the server a certificate (``certfile``, ``keyfile``).
+HTTPS GET of the same address serves a WebXR page (vital_nodes/webxr.html) that streams the right controller
+of a headset. TLS is on by default (WebXR needs a secure context): a certificate of the user's
+(``certfile``, ``keyfile``) or one made and kept by vital_nodes.vr_tls; off loopback a token is required.
 """
 
 from __future__ import annotations
@@ -33,11 +34,14 @@ import time
 from dataclasses import dataclass, field
 from http import HTTPStatus
 from pathlib import Path
+from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
+from websockets.protocol import State
 
 from sim_bridge.lab import GRIPPER_MAX
 from sim_bridge.operators import make_operator
+from vital_nodes import vr_tls
 
 # buttons -> the episode event the recorder acts on
 EVENTS = {"start": "start", "a": "success", "b": "failure", "discard": "discard"}
@@ -209,10 +213,17 @@ class VrSource:
     PAGE = Path(__file__).with_name("webxr.html")
 
     def __init__(self, host: str = "127.0.0.1", port: int = 8765, certfile: str = "", keyfile: str = "",
-                 deadman_s: float = 0.3, max_jump_m: float = 0.06, max_rate_hz: float = 120.0) -> None:
+                 deadman_s: float = 0.3, max_jump_m: float = 0.06, max_rate_hz: float = 120.0,
+                 tls: bool = True, token: str | None = None) -> None:
         from websockets.sync.server import serve
 
         self.deadman_s, self.max_jump_m, self.max_rate_hz = deadman_s, max_jump_m, max_rate_hz
+        self.loopback = vr_tls.is_loopback(host)
+        # a LAN server needs a token (printed with its URL); loopback is this machine's (or adb reverse's)
+        self.token = (vr_tls.new_token() if not self.loopback else "") if token is None else token
+        if tls and not certfile:
+            certfile, keyfile = (str(p) for p in vr_tls.ensure_certificate(host))
+        self.scheme = "https" if certfile else "http"
         self.latest = ControllerSample(np.zeros(3), clutch=False, trigger=0.0)
         self.received_at = -np.inf  # monotonic time of the operator's last valid message
         self.buttons: queue.SimpleQueue[str] = queue.SimpleQueue()
@@ -227,11 +238,22 @@ class VrSource:
         self.server = serve(self._client, host, port, ssl=context, process_request=self._page,
                             max_size=64 * MAX_MESSAGE_CHARS)
         self.port = self.server.socket.getsockname()[1]
+        shown = "localhost" if self.loopback else host
+        self.url = f"{self.scheme}://{shown}:{self.port}/" + (f"?token={self.token}" if self.token else "")
         threading.Thread(target=self.server.serve_forever, daemon=True).start()
 
     def _page(self, connection, request):
-        """The WebXR page for a plain HTTP request; None lets a WebSocket handshake through."""
+        """The WebXR page for a plain HTTP request, after the token check; a WebSocket handshake
+        also needs an Origin that is this server's own (a browser on another site must not drive
+        the arm; a client without one, not a browser, only on loopback)."""
+        query = parse_qs(urlsplit(request.path).query)
+        if self.token and query.get("token", [""])[0] != self.token:
+            return connection.respond(HTTPStatus.FORBIDDEN, "a valid ?token= is required (printed by teleop_node)\n")
         if request.headers.get("Upgrade", "").lower() == "websocket":
+            origin = request.headers.get("Origin")
+            own = f"{self.scheme}://{request.headers.get('Host', '')}"
+            if (origin is None and not self.loopback) or (origin is not None and origin != own):
+                return connection.respond(HTTPStatus.FORBIDDEN, f"Origin {origin!r} is not this page's ({own})\n")
             return None
         response = connection.respond(HTTPStatus.OK, self.PAGE.read_text())
         del response.headers["Content-Type"]
@@ -248,12 +270,15 @@ class VrSource:
                 takeover = json.loads(text).get("takeover") is True
             except (json.JSONDecodeError, AttributeError, TypeError):
                 pass
-            if self.operator is not None and not takeover:
+            # an operator whose connection is closing no longer holds the controls (its handler may
+            # not have run its clean-up yet when the next client connects)
+            held = self.operator is not None and self.operator.state is State.OPEN
+            if held and not takeover:
                 return False
             previous, self.operator = self.operator, websocket
             self.latest = ControllerSample(self.latest.position, clutch=False, trigger=self.latest.trigger)
             self.received_at = -np.inf  # a new operator starts with the clutch released
-        if previous is not None:
+        if previous is not None and previous.state is State.OPEN:
             try:
                 previous.send(json.dumps({"error": "taken over by another client"}))
                 previous.close()
@@ -311,12 +336,19 @@ class VrSource:
         self.server.shutdown()
 
 
+def client_tls(url: str) -> ssl.SSLContext | None:
+    """For a wss:// URL, a TLS context that trusts the kept self-signed certificate (vital_nodes.vr_tls)."""
+    if not url.startswith(("wss://", "https://")):
+        return None
+    return ssl.create_default_context(cafile=str(vr_tls.config_dir() / "cert.pem"))
+
+
 def vr_test_client(url: str, frames: int = 30, period: float = 0.1) -> list[dict]:
     """Send a short motion: engage, move 3 cm along +x closing the gripper, press "a", release."""
     from websockets.sync.client import connect
 
     replies = []
-    with connect(url) as websocket:
+    with connect(url, ssl=client_tls(url)) as websocket:
         for i in range(frames):
             message = {"position": [0.03 * i / frames, 0.0, 0.0], "clutch": i < frames - 1,
                        "trigger": i / frames, "buttons": ["start"] if i == 0 else (["a"] if i == frames - 1 else [])}
@@ -330,7 +362,7 @@ if __name__ == "__main__":
     import argparse
 
     parser = argparse.ArgumentParser(description="VR teleop test client")
-    parser.add_argument("--vr-client", required=True, metavar="URL", help="e.g. ws://127.0.0.1:8765")
+    parser.add_argument("--vr-client", required=True, metavar="URL", help="e.g. wss://localhost:8765")
     parser.add_argument("--frames", type=int, default=30)
     args = parser.parse_args()
     print(json.dumps(vr_test_client(args.vr_client, args.frames)[-1]))

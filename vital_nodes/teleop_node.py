@@ -36,6 +36,9 @@ class TeleopNode(Node):
         self.declare_parameter("vr_certfile", "", describe(
             "VR: TLS certificate (with vr_keyfile: HTTPS / WSS, which WebXR needs)"))
         self.declare_parameter("vr_keyfile", "", describe("VR: TLS key"))
+        self.declare_parameter("vr_tls", True, describe(
+            "VR: HTTPS / WSS (WebXR needs it off localhost); without vr_certfile a self-signed certificate is "
+            "made on first start and kept in ~/.config/vital/vr"))
         self.operator = self.get_parameter("operator").value
         if self.operator not in OPERATORS:
             raise ValueError(f"teleop_node: unknown operator {self.operator!r}; valid: {', '.join(OPERATORS)}")
@@ -55,10 +58,9 @@ class TeleopNode(Node):
                 self.get_logger().info(teleop.KEY_HELP)
             else:
                 p = lambda name: self.get_parameter(name).value  # noqa: E731
-                self.source = teleop.VrSource(p("vr_host"), p("vr_port"), p("vr_certfile"), p("vr_keyfile"))
-                scheme = "https" if p("vr_certfile") else "http"
-                self.get_logger().info(f"VR controller WebSocket and WebXR page at {scheme}://{p('vr_host')}:"
-                                       f"{self.source.port}/")
+                self.source = teleop.VrSource(p("vr_host"), p("vr_port"), p("vr_certfile"), p("vr_keyfile"),
+                                              tls=p("vr_tls"))
+                self.get_logger().info(f"VR controller WebSocket and WebXR page at {self.source.url}")
             self.ee = None
             raw_subscription(self, t.EE_POSE, self._on_ee_pose)
             self.create_timer(1.0 / self.get_parameter("rate_hz").value, self._tick)
