@@ -120,8 +120,9 @@ def test_tf_in_a_recorded_bag_projects_world_points_where_the_renderer_draws_the
         first.setdefault(topic, message)  # the episode's first state
     assert set(first) == {t.TF_STATIC, t.TF, *map(t.camera_info, CAMERA_NAMES)}
     poses = world_poses([first[t.TF_STATIC], first[t.TF]])
-    frames_in_headers = {m.header.frame_id for m in first.values() if hasattr(m, "header")}
-    assert frames_in_headers <= set(poses) | {t.WORLD_FRAME}
+    frames_in_headers = {m.header.frame_id for _, _, m in bags.read_messages(full_size_bag) if hasattr(m, "header")}
+    assert frames_in_headers <= set(poses) | {t.WORLD_FRAME}  # every stamped message of the bag
+    assert {t.BASE_FRAME, t.GELSIGHT_FRAME, t.camera_frame("wrist")} <= frames_in_headers
 
     with Lab(LabConfig(render=False, tactile=False)) as lab:
         lab.reset("cube_stack", 4)  # the bag's first state: the lab is deterministic
