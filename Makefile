@@ -8,9 +8,11 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-$(shell cat pyproject.toml constraints/py311.txt | sha1sum | cut -c1-12)
 GL_PACKAGES := libegl1 libgl1-mesa-dri
+# the VR page's browser test (Playwright drives Debian's chromium)
+BROWSER_PACKAGES := chromium
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: setup system-deps demo test test-py312 bench clean
+.PHONY: setup system-deps browser-deps demo test test-py312 bench clean
 
 TF2_MSGS := ros_ws/src/tf2_msgs
 TF2_STAMP := $(VENV)/.tf2_msgs-$(shell cat $(TF2_MSGS)/CMakeLists.txt $(TF2_MSGS)/package.xml $(TF2_MSGS)/msg/*.msg | sha1sum | cut -c1-12)
@@ -60,17 +62,25 @@ $(STAMP312): pyproject.toml constraints/py312-jazzy.txt
 test-py312: system-deps $(STAMP312)
 	$(VENV312)/bin/python -m pytest -q $(ROS_GRAPH_TESTS)
 
-system-deps:
-	@missing=$$(for p in $(GL_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
+# Debian packages $(1) (for $(2)) that are not installed yet
+define apt_install
+	@missing=$$(for p in $(1); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
 	if [ -n "$$missing" ]; then \
-		echo "installing $$missing for offscreen rendering"; \
+		echo "installing $$missing for $(2)"; \
 		$(SUDO) apt-get update -q && $(SUDO) apt-get install -y -q $$missing; \
 	fi
+endef
+
+system-deps:
+	$(call apt_install,$(GL_PACKAGES),offscreen rendering)
+
+browser-deps:
+	$(call apt_install,$(BROWSER_PACKAGES),the VR page's browser test)
 
 demo: setup
 	$(VENV)/bin/vital demo --out runs/demo
 
-test: setup
+test: setup browser-deps
 	$(PY) -m pytest -q
 
 bench: setup

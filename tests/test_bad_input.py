@@ -53,7 +53,9 @@ def test_policy_node_holds_one_tick_for_an_undecodable_frame_and_goes_on(request
     for topic, _, data in bags.read_raw_messages(episode, streams):
         if topic == t.camera_compressed("wrist"):
             wrist_frames += 1
-            if wrist_frames == 15:  # a frame whose JPEG bytes are garbage, in a well-formed message
+            # a second of frames whose JPEG bytes are garbage, in well-formed messages: under load the
+            # node's 10 Hz tick can miss a single frame (the next one replaces it unread)
+            if 15 <= wrist_frames < 25:
                 frame = msg.deserialize(data, t.TYPES[topic])
                 data = msg.serialize(type(frame)(header=frame.header, format=frame.format,
                                                  data=np.frombuffer(b"not a jpeg" * 10, np.uint8)))
@@ -61,11 +63,12 @@ def test_policy_node_holds_one_tick_for_an_undecodable_frame_and_goes_on(request
         if wrist_frames > 40:
             break
     writer = bags.EpisodeWriter(tmp_path / "bag" / "episode_0000", {"task": "usb_plug", "seed": 20})
-    for i, (topic, data) in enumerate(messages):  # five streams a step, 100 ms apart
-        writer.write(topic, 1_000_000_000 + (i // len(streams)) * 100_000_000, data)
+    for topic, data in messages:  # each at its header's stamp: a step's five streams together, 100 ms apart
+        writer.write(topic, msg.stamp_ns(msg.deserialize(data, t.TYPES[topic]).header), data)
     bag = writer.close()
     probe, out = monitor(tmp_path, [t.GOAL_POSE], duration=60)
-    policy = node("policy_node", f"policy:={tiny_act}", "autostart:=true", "stale_after:=1.0")
+    # a generous stale_after: a loaded machine's late frames must not hold the tick instead
+    policy = node("policy_node", f"policy:={tiny_act}", "autostart:=true", "stale_after:=5.0")
     time.sleep(3.0)
     replay = node("replay_node", f"bag:={bag}", "wait_for_subscribers:=1", "wait:=60.0")
     assert replay.wait(90) == 0, replay.stdout.read()

@@ -34,6 +34,7 @@ def frame(x=0.0, clutch=True, trigger=0.0, **extra) -> str:
     ('{"position": [0, 0, 0], "buttons": "a"}', "'buttons' must be a list"),
     ('{"position": [0, 0, 0], "buttons": ["self-destruct"]}', "unknown buttons ['self-destruct']"),
     ('{"position": [0, 0, 0], "speed": 9}', "unknown fields ['speed']"),
+    ('{"position": [0, 0, 0], "sent": "now"}', "'sent' must be a finite number"),
     ('[1, 2, 3]', "must be a JSON object"),
     ("{not json", "must be JSON"),
     (json.dumps({"position": [0, 0, 0], "buttons": [], "pad": "x" * MAX_MESSAGE_CHARS}), "characters refused"),
@@ -154,6 +155,43 @@ def test_off_loopback_a_token_is_required_and_the_origin_must_be_the_pages(tmp_p
         with connect(f"ws://{base}/?token={source.token}", origin=f"http://{base}") as ws:
             ws.send(frame())
             assert "goal" in json.loads(ws.recv())
-        assert source.sample().clutch  # only the accepted client reached the controls
+            assert source.sample().clutch  # only the accepted client reached the controls (while connected)
     finally:
         source.close()
+
+
+def test_an_answer_echoes_the_send_time_and_carries_the_recording_state(server):
+    source, url = server
+    with connect(url) as ws:
+        ws.send(frame(sent=1234.5))
+        assert json.loads(ws.recv()) == {"goal": [0.0] * 4, "engaged": False, "recording": "unknown", "sent": 1234.5}
+        source.recording = "recording"  # teleop_node sets it from /recorder/status
+        ws.send(frame())
+        assert json.loads(ws.recv())["recording"] == "recording"
+
+
+def test_the_lan_address_as_a_qr_code_decodes_to_the_url():
+    import cv2
+
+    from vital_nodes.teleop import qr_text
+
+    url = "https://192.0.2.2:8765/?token=abc123"
+    rows = qr_text(url).rstrip("\n").split("\n")
+    # each character is two modules, top and bottom; the glyphs are the light ones (a dark terminal)
+    halves = {"█": (1, 1), "▀": (1, 0), "▄": (0, 1), " ": (0, 0), "\xa0": (0, 0)}
+    light = np.array([[halves[c][k] for c in row] for row in rows for k in (0, 1)], np.uint8)
+    image = cv2.resize(light * 255, None, fx=8, fy=8, interpolation=cv2.INTER_NEAREST)
+    image = cv2.copyMakeBorder(image, 40, 40, 40, 40, cv2.BORDER_CONSTANT, value=255)
+    assert cv2.QRCodeDetector().detectAndDecode(image)[0] == url
+
+
+def test_bench_vr_measures_the_server_and_the_path_to_the_goal_topic(tmp_path, monkeypatch):
+    from vital_nodes.bench_vr import accepted_rate, event_to_goal
+
+    monkeypatch.setenv("VITAL_CONFIG", str(tmp_path))  # the server's certificate, made for the run
+    capped = accepted_rate(1.5, max_rate_hz=50.0)
+    windows = int(np.ceil(capped["seconds"]))  # at most 50 in each second since the first message
+    assert capped["sent"] > 100 and 50 <= capped["accepted"] <= 50 * windows
+    assert capped["answered_per_s"] > capped["accepted_per_s"] > 0  # the rest were answered with refusals
+    latency = event_to_goal(rate_hz=20.0, events=4, frame_hz=50.0)  # sim_node and teleop_node as processes
+    assert latency["n"] == 4 and 0 < latency["p50"] <= latency["p95"]

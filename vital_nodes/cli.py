@@ -1,5 +1,5 @@
-"""The installed `vital` command: vital's commands (`vital.cli`) and the two that run the ROS graph,
-`vital bringup` and `vital bench graph` (`vital_nodes.bringup`, `vital_nodes.bench_graph`)."""
+"""The installed `vital` command: vital's commands (`vital.cli`) and those that run the ROS graph,
+`vital bringup`, `vital bench graph` and `vital bench vr` (`vital_nodes.bringup`, `.bench_graph`, `.bench_vr`)."""
 
 from __future__ import annotations
 
@@ -23,6 +23,13 @@ def _cmd_bench_graph(args: argparse.Namespace) -> int:
 
     print_json(bench_graph(args.task, seconds=args.seconds, collect_episodes=args.collect_episodes,
                             height=args.height, width=args.width))
+    return 0
+
+
+def _cmd_bench_vr(args: argparse.Namespace) -> int:
+    from .bench_vr import bench_vr
+
+    print_json(bench_vr(rates_hz=args.rate_hz, events=args.events, frame_hz=args.frame_hz, seconds=args.seconds))
     return 0
 
 
@@ -51,6 +58,15 @@ def add_commands(sub, bench_sub) -> None:
     graph.add_argument("--height", type=int, default=240)
     graph.add_argument("--width", type=int, default=320)
     graph.set_defaults(func=_cmd_bench_graph)
+    vr = bench_sub.add_parser("vr", help="VR teleop over loopback: controller move -> goal topic latency, and the "
+                                         "message rate the server answers and accepts (one JSON object)")
+    vr.add_argument("--rate-hz", type=float, nargs="+", default=[10.0, 60.0],
+                    help="teleop_node rate_hz values measured (default: 10, its default, and 60)")
+    vr.add_argument("--events", type=int, default=100, help="controller moves timed per rate (default: 100)")
+    vr.add_argument("--frame-hz", type=float, default=72.0, help="controller frames a second (default: 72, a Quest's)")
+    vr.add_argument("--seconds", type=float, default=10.0,
+                    help="how long frames are sent back to back for the server's rate (default: 10)")
+    vr.set_defaults(func=_cmd_bench_vr)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -14,7 +14,8 @@ position in metres in any fixed frame (x forward, y left, z up), trigger 0..1, b
 "start", "a" (success), "b" (failure), "discard", as pressed in that frame (the schema, with its
 types checked rather than coerced, is ``VR_FIELDS``; at most ``MAX_MESSAGE_CHARS`` characters). WebXR gamepad buttons
 map as: 0 trigger, 1 grip = clutch, 4 A/X = "a", 5 B/Y = "b". The server answers each message
-with {"goal": [x, y, z, width], "engaged": bool}, or {"error": "..."} naming what is wrong with it.
+with {"goal": [x, y, z, width], "engaged": bool, "recording": state, "sent": the message's "sent"}
+(state: the recorder's, "unknown" without one), or {"error": "..."} naming what is wrong with it.
 ``python -m vital_nodes.teleop --vr-client URL`` is a test client that sends a short scripted motion. A plain
 HTTPS GET of the same address serves a WebXR page (vital_nodes/webxr.html) that streams the right controller
 of a headset. TLS is on by default (WebXR needs a secure context): a certificate of the user's
@@ -31,6 +32,7 @@ import ssl
 import sys
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from http import HTTPStatus
 from pathlib import Path
@@ -53,6 +55,7 @@ class ControllerSample:
     clutch: bool
     trigger: float
     buttons: list[str] = field(default_factory=list)
+    sent: float = 0.0  # the VR page's send time (ms, its clock), echoed back for its latency figure
 
 
 class Clutch:
@@ -156,8 +159,12 @@ VR_FIELDS = {
     "trigger": ("a number from 0 (open) to 1 (closed)", False),
     "buttons": (f"a list of at most {len(EVENTS)} of {', '.join(EVENTS)}", False),
     "takeover": ("true: take the controls from the operator connected now", False),
+    "sent": ("the page's clock when it sent the message (a finite number, ms): echoed back for its latency", False),
 }
 MAX_MESSAGE_CHARS = 4096  # a controller frame is ~100 characters
+# VrSource's safety defaults (teleop_node's vr_* parameters): the deadman, the largest controller
+# move between two messages, and the message rate (a headset streams 72-120 frames a second)
+DEADMAN_S, MAX_JUMP_M, MAX_RATE_HZ = 0.3, 0.06, 120.0
 
 
 def _number(value) -> bool:
@@ -189,13 +196,16 @@ def parse_vr_message(text: str) -> ControllerSample:
     trigger = data.get("trigger", 0.0)
     if not (_number(trigger) and 0.0 <= trigger <= 1.0):
         raise ValueError(f"VR message 'trigger' must be a number from 0 to 1, got {trigger!r}")
+    sent = data.get("sent", 0.0)
+    if not _number(sent):
+        raise ValueError(f"VR message 'sent' must be a finite number, got {sent!r}")
     buttons = data.get("buttons", [])
     if not (isinstance(buttons, list) and len(buttons) <= len(EVENTS) and all(isinstance(b, str) for b in buttons)):
         raise ValueError(f"VR message 'buttons' must be {VR_FIELDS['buttons'][0]}, got {buttons!r}")
     unknown = sorted(set(buttons) - set(EVENTS))
     if unknown:
         raise ValueError(f"VR message has unknown buttons {unknown}; valid: {', '.join(EVENTS)}")
-    return ControllerSample(np.array(position, dtype=float), clutch, float(trigger), list(buttons))
+    return ControllerSample(np.array(position, dtype=float), clutch, float(trigger), list(buttons), float(sent))
 
 
 class VrSource:
@@ -213,7 +223,7 @@ class VrSource:
     PAGE = Path(__file__).with_name("webxr.html")
 
     def __init__(self, host: str = "127.0.0.1", port: int = 8765, certfile: str = "", keyfile: str = "",
-                 deadman_s: float = 0.3, max_jump_m: float = 0.06, max_rate_hz: float = 120.0,
+                 deadman_s: float = DEADMAN_S, max_jump_m: float = MAX_JUMP_M, max_rate_hz: float = MAX_RATE_HZ,
                  tls: bool = True, token: str | None = None) -> None:
         from websockets.sync.server import serve
 
@@ -229,6 +239,7 @@ class VrSource:
         self.buttons: queue.SimpleQueue[str] = queue.SimpleQueue()
         self.goal = [0.0] * 4
         self.engaged = False
+        self.recording = "unknown"  # the recorder's state, shown on the page (teleop_node sets it)
         self.operator = None  # the connection that holds the controls
         self.lock = threading.Lock()
         context = None
@@ -238,8 +249,7 @@ class VrSource:
         self.server = serve(self._client, host, port, ssl=context, process_request=self._page,
                             max_size=64 * MAX_MESSAGE_CHARS)
         self.port = self.server.socket.getsockname()[1]
-        shown = "localhost" if self.loopback else host
-        self.url = f"{self.scheme}://{shown}:{self.port}/" + (f"?token={self.token}" if self.token else "")
+        self.url = f"{self.scheme}://{vr_tls.shown_host(host)}:{self.port}/" + (f"?token={self.token}" if self.token else "")
         threading.Thread(target=self.server.serve_forever, daemon=True).start()
 
     def _page(self, connection, request):
@@ -287,14 +297,16 @@ class VrSource:
         return True
 
     def _client(self, websocket) -> None:
-        window = []  # arrival times of the last second's messages
+        window: deque[float] = deque()  # arrival times of the messages let through in the last second
         try:
             for text in websocket:
                 now = time.monotonic()
-                window = [t for t in window if now - t < 1.0] + [now]
-                if len(window) > self.max_rate_hz:
+                while window and now - window[0] >= 1.0:
+                    window.popleft()
+                if len(window) >= self.max_rate_hz:  # a client a little over the cap still gets the cap
                     websocket.send(json.dumps({"error": f"more than {self.max_rate_hz:g} messages a second: refused"}))
                     continue
+                window.append(now)
                 if not self._claim(websocket, text if isinstance(text, str) else ""):
                     websocket.send(json.dumps({"error": "busy: another operator has the controls; send "
                                                         '{"takeover": true} to take them'}))
@@ -310,7 +322,8 @@ class VrSource:
                 for button in sample.buttons:
                     self.buttons.put(button)
                 self.latest, self.received_at = sample, now
-                websocket.send(json.dumps({"goal": list(self.goal), "engaged": self.engaged}))
+                websocket.send(json.dumps({"goal": list(self.goal), "engaged": self.engaged,
+                                           "recording": self.recording, "sent": sample.sent}))
         finally:
             with self.lock:
                 if self.operator is websocket:  # the deadman: the operator is gone
@@ -334,6 +347,19 @@ class VrSource:
 
     def close(self) -> None:
         self.server.shutdown()
+
+
+def qr_text(url: str) -> str:
+    """``url`` as a QR code drawn in text for a terminal (the qrcode package), for a headset to scan."""
+    import io
+
+    import qrcode
+
+    code = qrcode.QRCode(border=1)
+    code.add_data(url)
+    out = io.StringIO()
+    code.print_ascii(out=out, invert=True)  # glyphs as the light modules: right on a dark terminal
+    return out.getvalue()
 
 
 def client_tls(url: str) -> ssl.SSLContext | None:

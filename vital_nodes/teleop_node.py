@@ -9,6 +9,7 @@ recorder. Keyboard and VR sample at ``rate_hz`` once the first EE pose has arriv
 
 from __future__ import annotations
 
+import json
 import sys
 import termios
 import tty
@@ -39,6 +40,12 @@ class TeleopNode(Node):
         self.declare_parameter("vr_tls", True, describe(
             "VR: HTTPS / WSS (WebXR needs it off localhost); without vr_certfile a self-signed certificate is "
             "made on first start and kept in ~/.config/vital/vr"))
+        self.declare_parameter("vr_deadman_s", teleop.DEADMAN_S, describe(
+            "VR: the clutch releases (the arm holds) after this long without a valid message", low=0.05, high=5.0))
+        self.declare_parameter("vr_max_jump_m", teleop.MAX_JUMP_M, describe(
+            "VR: a controller move beyond this between two messages is refused", low=0.001, high=1.0))
+        self.declare_parameter("vr_max_rate_hz", teleop.MAX_RATE_HZ, describe(
+            "VR: messages beyond this many a second are refused", low=1.0, high=10000.0))
         self.operator = self.get_parameter("operator").value
         if self.operator not in OPERATORS:
             raise ValueError(f"teleop_node: unknown operator {self.operator!r}; valid: {', '.join(OPERATORS)}")
@@ -59,8 +66,12 @@ class TeleopNode(Node):
             else:
                 p = lambda name: self.get_parameter(name).value  # noqa: E731
                 self.source = teleop.VrSource(p("vr_host"), p("vr_port"), p("vr_certfile"), p("vr_keyfile"),
-                                              tls=p("vr_tls"))
+                                              deadman_s=p("vr_deadman_s"), max_jump_m=p("vr_max_jump_m"),
+                                              max_rate_hz=p("vr_max_rate_hz"), tls=p("vr_tls"))
                 self.get_logger().info(f"VR controller WebSocket and WebXR page at {self.source.url}")
+                if self.source.token:  # a headset on the LAN: scan rather than type the token
+                    self.get_logger().info("the same address as a QR code:\n" + teleop.qr_text(self.source.url))
+                raw_subscription(self, t.RECORDER_STATUS, self._on_recorder_status)
             self.ee = None
             raw_subscription(self, t.EE_POSE, self._on_ee_pose)
             self.create_timer(1.0 / self.get_parameter("rate_hz").value, self._tick)
@@ -74,6 +85,12 @@ class TeleopNode(Node):
         if self.clutch is None or truth["step"] == 0:
             self.clutch = teleop.Clutch(truth["state"]["goal"], scale=1.0)
         self._apply(self.source.sample(truth))
+
+    def _on_recorder_status(self, data: bytes) -> None:
+        try:
+            self.source.recording = json.loads(msg.deserialize(data, t.TYPES[t.RECORDER_STATUS]).data)["state"]
+        except (ValueError, KeyError, TypeError) as error:
+            self.get_logger().warning(f"{t.RECORDER_STATUS}: ignored a message: {error}", throttle_duration_sec=1.0)
 
     def _on_ee_pose(self, data: bytes) -> None:
         self.ee = msg.pose_position(msg.deserialize(data, t.TYPES[t.EE_POSE]))

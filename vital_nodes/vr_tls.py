@@ -37,16 +37,31 @@ def new_token() -> str:
     return secrets.token_urlsafe(16)
 
 
+ANY = ("0.0.0.0", "::")
+
+
+def lan_address() -> str:
+    """This machine's address on the network it routes out of (what a headset on the same Wi-Fi
+    dials), else its host name. A UDP socket's connect sends nothing: it only picks the route."""
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            probe.connect(("192.0.2.1", 9))  # TEST-NET-1: any outside address will do
+            return probe.getsockname()[0]
+    except OSError:
+        return socket.gethostname()
+
+
+def shown_host(host: str) -> str:
+    """The host to put in the URL printed for a server bound to ``host``."""
+    return "localhost" if is_loopback(host) else (lan_address() if host in ANY else host)
+
+
 def _names(host: str) -> list[str]:
     names = ["localhost", "127.0.0.1"]
-    if host not in names and host not in ("0.0.0.0", "::"):
+    if host in ANY:  # every interface: name this machine and its LAN address too
+        names += [socket.gethostname(), lan_address()]
+    else:
         names.append(host)
-    if host in ("0.0.0.0", "::"):  # every interface: name this machine and its address too
-        names.append(socket.gethostname())
-        try:
-            names.append(socket.gethostbyname(socket.gethostname()))
-        except OSError:
-            pass
     return list(dict.fromkeys(names))
 
 

@@ -1,8 +1,8 @@
 """The `vital` command line, one module per command group: the lab (`lab`: demo, figure, the lab's
 benchmarks), recording (`recording`: collect, bags) and learning (`learning`: pretrain, tsne, train,
 eval, curve, reproduce, the learning benchmarks). The commands that run the ROS graph (bringup,
-bench graph) are added by `vital_nodes.cli`, whose `main` is the installed `vital`; ``python -m
-vital`` (what torchrun runs) has every command but those two. Each command imports what it needs
+bench graph, bench vr) are added by `vital_nodes.cli`, whose `main` is the installed `vital`; ``python -m
+vital`` (what torchrun runs) has every command but those three. Each command imports what it needs
 when it runs, so that ``vital --help`` and argument errors answer at once. Each one's --help
 documents it."""
 
