@@ -49,7 +49,7 @@ PYTHON312 ?= $(shell for p in python3.12 $(HOME)/.pyenv/versions/3.12*/bin/pytho
 VENV312 ?= .venv312
 STAMP312 := $(VENV312)/.installed-$(shell cat pyproject.toml constraints/py312-jazzy.txt $(TF2_MSGS)/CMakeLists.txt | sha1sum | cut -c1-12)
 ROS_GRAPH_TESTS := tests/test_ros_graph.py tests/test_ros_ws.py tests/test_bad_input.py tests/test_frames.py \
-	tests/test_bags.py tests/test_split.py
+	tests/test_bags.py tests/test_split.py tests/test_vr.py tests/test_vr_browser.py
 
 $(STAMP312): pyproject.toml constraints/py312-jazzy.txt
 	@[ -n "$(PYTHON312)" ] || { echo "make test-py312: no Python 3.12 found (python3.12 or pyenv's)"; exit 1; }
@@ -59,7 +59,7 @@ $(STAMP312): pyproject.toml constraints/py312-jazzy.txt
 	$(call build_tf2_msgs,$(VENV312))
 	@rm -f $(VENV312)/.installed-* && touch $@
 
-test-py312: system-deps $(STAMP312)
+test-py312: system-deps browser-deps $(STAMP312)
 	$(VENV312)/bin/python -m pytest -q $(ROS_GRAPH_TESTS)
 
 # Debian packages $(1) (for $(2)) that are not installed yet
