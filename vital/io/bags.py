@@ -202,6 +202,11 @@ def _write_atomic(path: Path, text: str) -> None:
         f.flush()
         os.fsync(f.fileno())
     tmp.replace(path)
+    folder = os.open(path.parent, os.O_RDONLY)  # the rename itself reaches the disk with the folder's entry
+    try:
+        os.fsync(folder)
+    finally:
+        os.close(folder)
 
 
 # --- reading -------------------------------------------------------------------------------------
