@@ -5,6 +5,7 @@ import shutil
 import signal
 import ssl
 import subprocess
+import sys
 import threading
 import time
 import urllib.request
@@ -22,7 +23,7 @@ from vital.io import messages as msg
 from vital.io import topics as t
 from vital_nodes.bringup import BringupConfig, Graph
 
-from ros_procs import call, monitor, node, stop, wait_for, wait_matched
+from ros_procs import call, monitor, node, start, stop, wait_for, wait_matched
 
 H, W = 24, 32  # small camera images keep the graph light on two cores
 
@@ -36,8 +37,33 @@ def recorded(tmp_path_factory):
         wait_for(lambda: list(root.glob("usb_plug/episode_0000/*.mcap")), 60, "the recorder to start an episode")
         time.sleep(4.0)
         assert not graph.failed()
+    assert graph.killed == []  # every node exited within 5 s of its SIGINT
     # SIGINT stopped the recorder mid-episode: it closes the episode as "unknown" on the way out
     return root / "usb_plug" / "episode_0000"
+
+
+@pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
+def test_vital_bringup_stops_every_node_and_closes_the_recording(tmp_path, how):
+    """Ctrl-C in a terminal (SIGINT to the whole process group) or SIGTERM to `vital bringup` alone:
+    every node exits within its 5 s (else bringup kills it and exits 1), bringup exits 0 itself, and
+    the episode being recorded is closed, complete, as of unknown outcome."""
+    import os
+
+    bringup = start([sys.executable, "-m", "vital_nodes.cli", "bringup", "--task", "usb_plug", "--record",
+                     "--out", str(tmp_path), "--height", str(H), "--width", str(W), "--camera-processes", "1"],
+                    start_new_session=True)
+    episode = tmp_path / "usb_plug" / "episode_0000"
+    wait_for(lambda: bags.salvageable(episode) > 0 if episode.is_dir() else False, 90, "bringup to record")
+    if how == "ctrl-c":
+        os.killpg(bringup.pid, signal.SIGINT)
+    else:
+        bringup.send_signal(signal.SIGTERM)
+    log = bringup.communicate(timeout=60)[0]
+    assert bringup.returncode == 0, log
+    survivors = subprocess.run(["pgrep", "-g", str(bringup.pid)], capture_output=True, text=True).stdout.split()
+    assert survivors == [], log  # no node outlived bringup
+    assert bags.scan(tmp_path / "usb_plug")["unfinished"] == []
+    assert bags.read_metadata(episode)["custom_data"]["success"] == "unknown"
 
 
 def test_recorded_bag_opens_with_both_readers(recorded):

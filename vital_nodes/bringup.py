@@ -108,6 +108,7 @@ class Graph:
     def __init__(self, cfg: BringupConfig) -> None:
         self.cfg = cfg
         self.processes: dict[str, subprocess.Popen] = {}
+        self.killed: list[str] = []  # nodes stop() had to kill
 
     def start(self) -> None:
         for name, spec in node_specs(self.cfg).items():
@@ -118,24 +119,33 @@ class Graph:
     def failed(self) -> list[str]:
         return [f"{name} exited with {p.returncode}" for name, p in self.processes.items() if p.poll() not in (None, 0)]
 
-    def stop(self, grace: float = 5.0) -> None:
+    def stop(self, grace: float = 5.0) -> list[str]:
+        """SIGINT every node (a node's clean shutdown: a recording in progress is closed), SIGKILL what
+        is still running ``grace`` s later; the names of those killed."""
         for p in self.processes.values():
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
         deadline = time.monotonic() + grace
-        for p in self.processes.values():
+        killed = []
+        for name, p in self.processes.items():
             try:
                 p.wait(max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
+                killed.append(name)
+        return killed
 
     def __enter__(self) -> Graph:
-        self.start()
+        try:
+            self.start()
+        except BaseException:  # Ctrl-C while starting: stop the nodes already started
+            self.stop()
+            raise
         return self
 
     def __exit__(self, *exc) -> None:
-        self.stop()
+        self.killed = self.stop()
 
 
 def finished_episodes(root: Path, task: str) -> int:
@@ -147,17 +157,35 @@ def _interrupt(*_) -> None:
 
 
 def bringup(cfg: BringupConfig) -> int:
-    """Run the graph until Ctrl-C / SIGTERM, a node fails, or cfg.episodes episodes are recorded."""
+    """Run the graph until Ctrl-C / SIGTERM, a node fails, or cfg.episodes episodes are recorded;
+    then stop every node (5 s each to exit cleanly). Non-zero if a node failed or had to be killed."""
     signal.signal(signal.SIGTERM, _interrupt)
     already = finished_episodes(cfg.out, cfg.task) if cfg.record else 0
-    with Graph(cfg) as graph:
-        try:
-            while True:
-                time.sleep(0.5)
-                if graph.failed():
-                    print(f"vital bringup: {'; '.join(graph.failed())}", file=sys.stderr)
-                    return 1
-                if cfg.record and cfg.episodes and finished_episodes(cfg.out, cfg.task) - already >= cfg.episodes:
-                    return 0
-        except KeyboardInterrupt:
-            return 0
+    status = 0
+    try:
+        with Graph(cfg) as graph:
+            try:
+                while True:
+                    time.sleep(0.5)
+                    if graph.failed():
+                        print(f"vital bringup: {'; '.join(graph.failed())}", file=sys.stderr)
+                        status = 1
+                        break
+                    if cfg.record and cfg.episodes and finished_episodes(cfg.out, cfg.task) - already >= cfg.episodes:
+                        break
+            except KeyboardInterrupt:
+                pass
+            # a second Ctrl-C must not cut the nodes' clean shutdown short
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    except KeyboardInterrupt:  # while starting: the nodes started were stopped
+        return 130
+    if graph.killed:
+        print(f"vital bringup: killed after 5 s without exiting: {', '.join(graph.killed)}", file=sys.stderr)
+        return 1
+    unclean = [f"{name} exited with {p.returncode}" for name, p in graph.processes.items()
+               if p.returncode not in (0, None) and name not in graph.killed]
+    if unclean and not status:
+        print(f"vital bringup: stopped, but {'; '.join(unclean)}", file=sys.stderr)
+        return 1
+    return status

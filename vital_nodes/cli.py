@@ -33,6 +33,22 @@ def _cmd_bench_vr(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_shutdown(args: argparse.Namespace) -> int:
+    from .bench_shutdown import bench_shutdown
+
+    report = bench_shutdown(cycles=args.cycles, nodes=args.nodes, hang_s=args.hang_s, seed=args.seed)
+    print_json(report)
+    return 1 if any(r["outcomes"].get("clean", 0) != r["cycles"] for r in report.values()) else 0
+
+
+def _cmd_bench_soak(args: argparse.Namespace) -> int:
+    from .bench_soak import bench_soak
+
+    report = bench_soak(minutes=args.minutes, task=args.task, height=args.height, width=args.width, out=args.out)
+    print_json(report)
+    return 1 if report["damaged"] or report["lost"] or report["overflowed"] or report["killed_at_stop"] else 0
+
+
 def add_commands(sub, bench_sub) -> None:
     """bringup and bench graph: the commands that run the ROS graph."""
     up = sub.add_parser("bringup", help="start the ROS 2 node graph as processes; Ctrl-C stops it")
@@ -67,7 +83,28 @@ def add_commands(sub, bench_sub) -> None:
     vr.add_argument("--seconds", type=float, default=10.0,
                     help="how long frames are sent back to back for the server's rate (default: 10)")
     vr.set_defaults(func=_cmd_bench_vr)
+    soak = bench_sub.add_parser("soak", help="the recording graph in real time for many minutes: per-topic minimum "
+                                             "rates, node memory and file descriptors, lost messages, bag validity")
+    soak.add_argument("--minutes", type=float, default=30.0, help="soak time after the first episode (default: 30)")
+    soak.add_argument("--task", type=task_name, default="usb_plug")
+    soak.add_argument("--height", type=int, default=240)
+    soak.add_argument("--width", type=int, default=320)
+    soak.add_argument("--out", default=None, help="where the bags go (default: a temporary folder)")
+    soak.set_defaults(func=_cmd_bench_soak)
+    from .bench_shutdown import NODES
+
+    down = bench_sub.add_parser("shutdown", help="start and SIGINT each node again and again beside a running lab: "
+                                                 "exit times, hangs (with their stacks), bad exits (one JSON object)")
+    down.add_argument("--cycles", type=int, default=50, help="start-stop cycles per node (default: 50)")
+    down.add_argument("--nodes", nargs="+", choices=tuple(NODES), default=list(NODES))
+    down.add_argument("--hang-s", type=float, default=5.0, help="a node still running this long after SIGINT hangs")
+    down.add_argument("--seed", type=int, default=0, help="seed of the random run time before each signal")
+    down.set_defaults(func=_cmd_bench_shutdown)
 
 
 def main(argv: list[str] | None = None) -> int:
     return vital_main(argv, extra=(add_commands,))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,131 @@
+"""`vital bench soak`: the recording graph in real time for many minutes, episode after episode.
+
+`vital bringup`'s processes (sim, six cameras in two processes, GelSight, scripted teleop, recorder;
+the sim starts the next seed when an episode ends) run for ``minutes``; this process counts what
+arrives on every sensor topic. Reported:
+
+- rate_hz_min: per topic, the lowest rate of any whole 10 s window after the first episode started
+  (what arrived here, so a drop anywhere upstream shows);
+- rss_mb / open_fds: every node's resident memory and open file descriptors when the first
+  episode is saved and at the end (/proc), and the growth between;
+- episodes: recorded, each checked with both independent readers (rosbags and mcap: every message
+  read back); damaged: those that were not;
+- lost: what the recorder reports its DDS readers never got (publisher sequence numbers) and what
+  its writer queue had no room for, summed over the episodes (custom_data lost_total, overflowed_total).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from vital.io import bags
+
+from .bench_graph import SENSOR_TOPICS, _wait
+from .bringup import BringupConfig, Graph
+from .ros import raw_subscription
+
+WINDOW_S = 10.0
+
+
+class _RateWatch:
+    """Messages a topic, counted per ``WINDOW_S`` window of arrival time, from a node on its own thread."""
+
+    def __init__(self, topics) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+
+        self._rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("bench_soak", context=self.context)
+        self.counts: dict[str, dict[int, int]] = {topic: {} for topic in topics}
+        for topic in topics:
+            raw_subscription(self.node, topic, lambda _, topic=topic: self._count(topic))
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        threading.Thread(target=self.executor.spin, daemon=True).start()
+
+    def _count(self, topic: str) -> None:
+        window = int(time.monotonic() // WINDOW_S)
+        self.counts[topic][window] = self.counts[topic].get(window, 0) + 1
+
+    def min_rates(self, start: float, end: float) -> dict[str, float]:
+        """Per topic, the lowest rate of the whole windows between two monotonic times."""
+        windows = range(int(start // WINDOW_S) + 1, int(end // WINDOW_S))
+        return {topic: round(min((counts.get(w, 0) for w in windows), default=0) / WINDOW_S, 2)
+                for topic, counts in self.counts.items()}
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self._rclpy.shutdown(context=self.context)
+
+
+def _proc_stats(pid: int) -> tuple[float, int]:
+    """(resident MB, open file descriptors) of a process."""
+    status = Path(f"/proc/{pid}/status").read_text()
+    rss_kb = int(next(line.split()[1] for line in status.splitlines() if line.startswith("VmRSS:")))
+    return rss_kb / 1024, len(os.listdir(f"/proc/{pid}/fd"))
+
+
+def _check_episode(path: Path) -> str | None:
+    """None if both readers read every message of the finished episode, else what failed."""
+    from mcap.reader import make_reader
+    from rosbags.rosbag2 import Reader
+
+    try:
+        with Reader(path) as reader:
+            expected = reader.message_count
+            read = sum(1 for _ in reader.messages())
+        if read != expected:
+            return f"rosbags read {read} of {expected} messages"
+        (mcap_file,) = path.glob("*.mcap")
+        with open(mcap_file, "rb") as f:
+            read = sum(1 for _ in make_reader(f).iter_messages())
+        return None if read == expected else f"mcap read {read} of {expected} messages"
+    except Exception as error:  # noqa: BLE001 - whatever a damaged bag raises is the finding
+        return f"{type(error).__name__}: {error}"
+
+
+def bench_soak(minutes: float = 30.0, task: str = "usb_plug", height: int = 240, width: int = 320,
+               out: str | None = None) -> dict:
+    root = Path(out or tempfile.mkdtemp(prefix="vital_soak_"))
+    cfg = BringupConfig(task=task, record=True, out=str(root / "bags"), height=height, width=width)
+    watch = _RateWatch(SENSOR_TOPICS)
+    try:
+        with Graph(cfg) as graph:
+            _wait(lambda: list((root / "bags").glob(f"{task}/episode_*/*.mcap")), 180, "the first episode", graph)
+            start = time.monotonic()
+            _wait(lambda: bags.scan(root / "bags" / task)["finished"], 600, "the first episode to be saved", graph)
+            first = {name: _proc_stats(p.pid) for name, p in graph.processes.items()}
+            while time.monotonic() - start < minutes * 60:
+                if graph.failed():
+                    raise RuntimeError(f"bench soak: {'; '.join(graph.failed())}")
+                time.sleep(1.0)
+            end = time.monotonic()
+            last = {name: _proc_stats(p.pid) for name, p in graph.processes.items()}
+        killed = graph.killed
+    finally:
+        watch.close()
+    scan = bags.scan(root / "bags" / task)
+    damaged = {str(path): problem for path in scan["finished"] if (problem := _check_episode(path))}
+    lost = overflowed = 0
+    for path in scan["finished"]:
+        facts = bags.read_metadata(path)["custom_data"]
+        lost += int(facts.get("lost_total", 0))
+        overflowed += int(facts.get("overflowed_total", 0))
+    rates = watch.min_rates(start, end)
+    return {
+        "minutes": round((end - start) / 60, 2), "task": task, "image": f"{height}x{width}",
+        "rate_hz_min": rates, "rate_hz_min_of_all": min(rates.values()),
+        "rss_mb": {name: {"first_episode": round(first[name][0], 1), "end": round(last[name][0], 1),
+                          "growth_pct": round(100 * (last[name][0] / first[name][0] - 1), 2)} for name in first},
+        "open_fds": {name: {"first_episode": first[name][1], "end": last[name][1]} for name in first},
+        "episodes": len(scan["finished"]), "unfinished": [str(p) for p in scan["unfinished"]],
+        "damaged": damaged, "lost": lost, "overflowed": overflowed, "killed_at_stop": killed,
+    }
