@@ -77,3 +77,31 @@ def test_policy_node_holds_one_tick_for_an_undecodable_frame_and_goes_on(request
     assert f"holding for one tick: {t.camera_compressed('wrist')}: compressed image" in policy_log, policy_log
     goals = json.loads(out.read_text())[t.GOAL_POSE]
     assert len(goals) > 20 and all(np.all(np.isfinite(g["position"])) for g in goals)
+
+
+def test_mutated_bags_are_skipped_or_recovered_and_named_never_crash_or_hang(small_bags):
+    from vital.bench.fuzz import MUTATIONS, fuzz_bags
+
+    sources = bags.scan(small_bags / "usb_plug")["finished"]
+    report = fuzz_bags(sources, copies=2 * len(MUTATIONS), seed=1, timeout_s=120, progress=False)
+    assert report["findings"] == []  # no reader raised anything unnamed, hung or crashed
+    for reader, by_mutation in report["outcomes"].items():
+        assert sum(sum(c.values()) for c in by_mutation.values()) == 2 * len(MUTATIONS), reader
+    # a flipped bit in a compressed, checksummed chunk never loads as if nothing happened
+    assert report["outcomes"]["loader"]["bitflip"] == {"skipped": 2}
+    assert report["outcomes"]["recover"]["bitflip"] == {"damaged (named)": 2}
+
+
+def test_replay_node_refuses_a_damaged_bag_in_one_line(small_bags, tmp_path):
+    import random
+    import shutil
+
+    from vital.bench.fuzz import MUTATIONS
+
+    bag = tmp_path / "usb_plug" / "episode_0000"
+    shutil.copytree(sorted((small_bags / "usb_plug").glob("episode_*"))[0], bag)
+    MUTATIONS["chunk_drop"](bag, random.Random(0))
+    replay = node("replay_node", f"bag:={bag}")
+    log = replay.communicate(timeout=60)[0]
+    assert replay.returncode == 2, log
+    assert f"episode bag {bag} is damaged" in log and "Traceback" not in log

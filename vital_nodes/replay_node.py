@@ -52,8 +52,8 @@ class ReplayNode(Node):
         if self.rate <= 0:
             raise ValueError(f"replay_node: rate must be positive, got {self.rate}")
         selected = MODES[mode] or tuple(topic for topic in p("topics") if topic)
-        facts = bags.read_metadata(bag)["custom_data"]  # IncompleteEpisode names an unfinished bag
-        self.messages = [(topic, ns, data) for topic, ns, data in bags.read_raw_messages(bag, selected or None)]
+        # an unfinished or damaged bag: a ValueError naming it (one line, exit 2)
+        facts, self.messages = bags.read_episode(bag, selected or None)
         if not self.messages:
             raise ValueError(f"replay_node: bag {bag} has no messages on {list(selected) or 'any topic'}")
         # deep histories: a replay publishes in bursts (faster than recorded, or catching up after a stall),

@@ -32,12 +32,38 @@ def _cmd_bags(args: argparse.Namespace) -> int:
             print(f"recovered: {bags.recover(path)} ({bags.read_metadata(path)['message_count']} messages)")
         except bags.IncompleteEpisode as error:
             print(f"incomplete: {error}")
-    print(f"{len(found['finished'])} finished, {len(found['unfinished'])} unfinished episode bags under {args.root}")
-    return 0
+    damaged = 0
+    for path in found["finished"] if args.check else ():
+        if (reason := bags.damage(path)) is not None:
+            print(f"damaged: {reason}")
+            damaged += 1
+    print(f"{len(found['finished'])} finished{f' ({damaged} damaged)' if args.check else ''}, "
+          f"{len(found['unfinished'])} unfinished episode bags under {args.root}")
+    return 1 if damaged else 0
+
+
+def _cmd_bench_fuzz_bags(args: argparse.Namespace) -> int:
+    import tempfile
+
+    from ..bench.fuzz import fuzz_bags
+    from ..io import bags
+    from ..io.collect import collect
+    from .common import print_json
+
+    if args.bags:
+        sources = bags.scan(Path(args.bags))["finished"]
+        if not sources:
+            raise SystemExit(f"vital bench fuzz-bags: no finished episode bags under {args.bags}")
+    else:  # three real episodes, small images
+        root = Path(tempfile.mkdtemp(prefix="vital_fuzz_sources_"))
+        sources = [Path(r["path"]) for r in collect("usb_plug", 3, root, height=48, width=64, progress=False)]
+    report = fuzz_bags(sources, args.copies, seed=args.seed, timeout_s=args.timeout)
+    print_json(report)
+    return 1 if report["findings"] else 0
 
 
 def add_commands(sub, bench_sub) -> None:
-    """collect and bags."""
+    """collect, bags, and the bags' fuzz benchmark."""
     collect = sub.add_parser("collect", help="scripted episodes straight to bags, without ROS")
     collect.add_argument("--task", type=task_name, required=True)
     collect.add_argument("--episodes", type=int, required=True)
@@ -60,4 +86,14 @@ def add_commands(sub, bench_sub) -> None:
     bags = sub.add_parser("bags", help="list finished and unfinished episode bags; recover cut ones")
     bags.add_argument("root", nargs="?", default="bags")
     bags.add_argument("--recover", action="store_true", help="rewrite the complete chunks of cut episodes")
+    bags.add_argument("--check", action="store_true",
+                      help="read every message of every finished bag; name the damaged ones (exit 1 if any)")
     bags.set_defaults(func=_cmd_bags)
+    fuzz = bench_sub.add_parser("fuzz-bags", help="mutated copies of real episode bags through the dataset loader, "
+                                                  "recovery and replay's reader: counts by outcome (one JSON object)")
+    fuzz.add_argument("--copies", type=int, default=500, help="mutated copies (default: 500)")
+    fuzz.add_argument("--bags", default=None, help="episode bags to copy (default: three usb_plug episodes collected "
+                                                   "at 48 x 64)")
+    fuzz.add_argument("--seed", type=int, default=0)
+    fuzz.add_argument("--timeout", type=float, default=120.0, help="s a copy may take before it counts as a hang")
+    fuzz.set_defaults(func=_cmd_bench_fuzz_bags)

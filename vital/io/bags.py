@@ -15,6 +15,7 @@ finished bag; ``scan`` finds the episodes that need it.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -43,8 +44,25 @@ FACT_KEYS = ("task", "seed", "operator", "pad", "success")
 _INFINITE = {"sec": 9223372036, "nsec": 854775807}
 
 
-class IncompleteEpisode(Exception):
-    """An episode bag that has no metadata.yaml and cannot be recovered."""
+class IncompleteEpisode(ValueError):
+    """An episode bag that has no metadata.yaml, or cannot be recovered (bad input: one-line errors)."""
+
+
+class DamagedBag(ValueError):
+    """A finished episode bag whose files do not read (corrupt, cut or foreign): the message names the
+    bag and what the reader said."""
+
+
+@contextlib.contextmanager
+def _reading(path: Path):
+    """Whatever the readers (rosbags, mcap, zstd, YAML) raise on a damaged bag, as one DamagedBag."""
+    try:
+        yield
+    except (IncompleteEpisode, DamagedBag):
+        raise
+    except Exception as error:  # noqa: BLE001 - the libraries raise many kinds (checksums, overflows, YAML, ...)
+        reason = f"{type(error).__name__}: {error}".splitlines()[0][:300]
+        raise DamagedBag(f"episode bag {path} is damaged: {reason}") from None
 
 
 def qos_profiles(qos: topics.Qos) -> list[dict]:
@@ -220,7 +238,11 @@ def read_metadata(path: Path) -> dict:
     meta = Path(path) / METADATA_FILE
     if not meta.is_file():
         raise IncompleteEpisode(f"episode bag {path} has no {METADATA_FILE}: unfinished (run `vital bags --recover`)")
-    return yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
+    with _reading(path):
+        info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
+        if not isinstance(info, dict):
+            raise TypeError(f"{METADATA_FILE}'s rosbag2_bagfile_information is {type(info).__name__}, not a mapping")
+        return info
 
 
 def read_messages(path: Path, topic_names=None):
@@ -228,7 +250,7 @@ def read_messages(path: Path, topic_names=None):
     from rosbags.highlevel import AnyReader
 
     read_metadata(path)  # a clear error for an unfinished bag
-    with AnyReader([Path(path)], default_typestore=TYPESTORE) as reader:
+    with _reading(path), AnyReader([Path(path)], default_typestore=TYPESTORE) as reader:
         connections = [c for c in reader.connections if topic_names is None or c.topic in topic_names]
         for connection, log_ns, data in reader.messages(connections=connections):
             yield connection.topic, log_ns, reader.deserialize(data, connection.msgtype)
@@ -276,6 +298,15 @@ def recover(path: Path) -> Path:
     return path
 
 
+def damage(path: Path) -> str | None:
+    """Why a finished bag does not read whole (every message through the reader), or None if it does."""
+    try:
+        read_episode(path)
+    except ValueError as error:
+        return str(error)
+    return None
+
+
 def salvageable(path: Path) -> int:
     """How many messages of an unfinished episode bag lie in complete chunks (what ``recover`` keeps)."""
     mcaps = sorted(Path(path).glob("*.mcap"))
@@ -299,12 +330,21 @@ def _complete_messages(mcap_path: Path):
             return  # the cut: everything before it was complete
 
 
+def read_episode(path: Path, topic_names=None) -> tuple[dict, list[tuple[str, int, bytes]]]:
+    """A finished bag's facts (custom_data) and its raw messages in time order, as replay_node plays
+    it; IncompleteEpisode or DamagedBag (ValueErrors naming the bag) when it cannot."""
+    facts = read_metadata(path).get("custom_data") or {}
+    if not isinstance(facts, dict):
+        raise DamagedBag(f"episode bag {path} is damaged: its custom_data is {type(facts).__name__}, not a mapping")
+    return facts, list(read_raw_messages(path, topic_names))
+
+
 def read_raw_messages(path: Path, topic_names=None):
     """(topic, log time ns, CDR bytes) of a finished bag in time order."""
     from rosbags.highlevel import AnyReader
 
     read_metadata(path)
-    with AnyReader([Path(path)], default_typestore=TYPESTORE) as reader:
+    with _reading(path), AnyReader([Path(path)], default_typestore=TYPESTORE) as reader:
         connections = [c for c in reader.connections if topic_names is None or c.topic in topic_names]
         for connection, log_ns, data in reader.messages(connections=connections):
             yield connection.topic, log_ns, bytes(data)
