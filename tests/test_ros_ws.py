@@ -5,7 +5,6 @@ import ast
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -17,7 +16,7 @@ import yaml
 from vital.io import bags
 from vital.io import topics as t
 
-from ros_procs import start, wait_for
+from ros_procs import start, stop, wait_for
 
 ROOT = Path(__file__).parents[1]
 ROS_WS = ROOT / "ros_ws"
@@ -115,11 +114,8 @@ def test_installed_nodes_come_up_and_stop_cleanly(install, tmp_path):
     wait_for(lambda: bags.salvageable(episode) > 0 if episode.is_dir() else False, 60,
              "the installed recorder to record what the installed sim and teleop publish")
     time.sleep(3.0)  # a few sensor frames to the monitor too, also on a loaded machine
-    for p in procs.values():
-        p.send_signal(signal.SIGINT)
-    logs = {name: p.communicate(timeout=20)[0] for name, p in procs.items()}
-    for name, p in procs.items():
-        assert p.returncode == 0, (name, logs[name])
+    # all at once, as Ctrl-C does; a node still running 20 s on fails the test with its threads' stacks
+    stop(*procs.values(), timeout=20)
     seen = json.loads(out.read_text())
     assert all(seen[topic] for topic in watched), {topic: len(seen[topic]) for topic in watched}
     assert bags.read_metadata(episode)["custom_data"]["task"] == "cube_stack"  # closed on SIGINT

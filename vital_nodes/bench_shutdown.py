@@ -37,28 +37,32 @@ def _start(name: str, params: dict, node_name: str | None = None) -> subprocess.
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
-def _cycle(probe, name: str, params: dict, hang_s: float, rng: random.Random) -> dict:
-    proc = _start(name, params, f"{name}_cycled")
-    deadline = time.monotonic() + 120
-    while f"{name}_cycled" not in probe.get_node_names():
+def _cycle(probe, name: str, params: dict, hang_s: float, rng: random.Random, index: int) -> dict:
+    node_name = f"{name}_cycled_{index}"  # a name of its own: the last cycle's node may linger in the graph
+    started = time.monotonic()
+    proc = _start(name, params, node_name)
+    deadline = started + 120
+    while node_name not in probe.get_node_names():
         if proc.poll() is not None or time.monotonic() > deadline:
             proc.kill()
             return {"outcome": "did not come up", "log": proc.communicate()[0][-2000:]}
         time.sleep(0.05)
+    up_s = time.monotonic() - started
     time.sleep(rng.uniform(0.2, 2.0))
     proc.send_signal(signal.SIGINT)
     sent = time.monotonic()
+    timing = {"up_s": round(up_s, 2), "signal_s": round(sent - started, 2)}
     try:
         log = proc.communicate(timeout=hang_s)[0]
     except subprocess.TimeoutExpired:
         proc.send_signal(signal.SIGUSR1)
         time.sleep(2.0)
         proc.kill()
-        return {"outcome": "hang", "log": proc.communicate()[0][-6000:]}
+        return {"outcome": "hang", **timing, "log": proc.communicate()[0][-6000:]}
     exit_s = time.monotonic() - sent
     if proc.returncode != 0:
-        return {"outcome": f"exit {proc.returncode}", "exit_s": exit_s, "log": log[-2000:]}
-    return {"outcome": "clean", "exit_s": exit_s}
+        return {"outcome": f"exit {proc.returncode}", **timing, "exit_s": exit_s, "log": log[-2000:]}
+    return {"outcome": "clean", **timing, "exit_s": exit_s}
 
 
 def bench_shutdown(cycles: int = 50, nodes=tuple(NODES), hang_s: float = 5.0, seed: int = 0) -> dict:
@@ -81,7 +85,7 @@ def bench_shutdown(cycles: int = 50, nodes=tuple(NODES), hang_s: float = 5.0, se
             lab = [] if name == "sim_node" else [_start("sim_node", NODES["sim_node"]),
                                                  _start("teleop_node", NODES["teleop_node"], "teleop_lab")]
             try:
-                results = [_cycle(probe, name, params, hang_s, rng) for _ in range(cycles)]
+                results = [_cycle(probe, name, params, hang_s, rng, i) for i in range(cycles)]
             finally:
                 for proc in lab:
                     proc.send_signal(signal.SIGINT)

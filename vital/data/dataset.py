@@ -191,7 +191,7 @@ def decode_bag(path: Path, prep: Preprocessing) -> dict[str, np.ndarray]:
     arrays = {"images": images, "tactile": tactile, "state": state, "goal": _goals(streams, steps, state)}
     if prep.objects:
         poses = [msg.pose_array_to_array(m) for m in at_steps(t.OBJECT_POSES)]
-        facts = bags.read_metadata(path).get("custom_data", {})
+        facts = bags.read_facts(path)
         names = facts["objects"].split(",") if facts.get("objects") else t.OBJECT_NAMES.get(facts.get("task"), ())
         counts = sorted({len(p) for p in poses})
         if len(counts) != 1 or not counts[0] or (names and counts[0] != len(names)):
@@ -262,7 +262,7 @@ def store_entry(folder: Path, arrays: dict[str, np.ndarray], done: dict) -> None
 def load_episode(path: Path, prep: Preprocessing, cache_dir: Path | None = None) -> Episode:
     """One episode, decoded on first use and memory-mapped from the cache afterwards."""
     path = Path(path)
-    facts = bags.read_metadata(path).get("custom_data", {})
+    facts = bags.read_facts(path)
     folder = (cache_dir or default_cache_dir()) / cache_key(path, prep)
     from_cache = (folder / "done").is_file()
     if not from_cache:

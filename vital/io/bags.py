@@ -333,10 +333,16 @@ def _complete_messages(mcap_path: Path):
 def read_episode(path: Path, topic_names=None) -> tuple[dict, list[tuple[str, int, bytes]]]:
     """A finished bag's facts (custom_data) and its raw messages in time order, as replay_node plays
     it; IncompleteEpisode or DamagedBag (ValueErrors naming the bag) when it cannot."""
+    return read_facts(path), list(read_raw_messages(path, topic_names))
+
+
+def read_facts(path: Path) -> dict:
+    """The episode's facts (metadata custom_data: task, seed, operator, success, ...); DamagedBag if
+    they are not a mapping."""
     facts = read_metadata(path).get("custom_data") or {}
     if not isinstance(facts, dict):
         raise DamagedBag(f"episode bag {path} is damaged: its custom_data is {type(facts).__name__}, not a mapping")
-    return facts, list(read_raw_messages(path, topic_names))
+    return facts
 
 
 def read_raw_messages(path: Path, topic_names=None):
