@@ -1,10 +1,18 @@
-"""Helpers of the ROS graph tests: nodes as real processes, a monitor process, waiting on a condition."""
+"""Helpers of the ROS graph tests: nodes as real processes, a monitor process, waiting on a condition,
+the checks of a teleoperated episode."""
 
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
+
+from vital.io import bags
+from vital.io import lab_messages as lm
+from vital.io import messages as msg
+from vital.io import topics as t
 
 _started: list[subprocess.Popen] = []
 
@@ -118,3 +126,15 @@ def stop(*procs, timeout=15) -> list[str]:
     for p, log in zip(procs, logs):
         assert p.returncode == 0, log
     return logs
+
+
+def assert_teleoperated_episode(path: Path, operator: str) -> None:
+    """An episode a test's operator recorded by clutching, moving 3 x 5 mm along +x and closing the
+    gripper, then pressing success: its facts, its goals and the arm that followed them."""
+    facts = bags.read_metadata(path)["custom_data"]
+    assert facts["success"] == "True" and facts["operator"] == operator, facts
+    goals = [msg.pose_position(m)[0] for _, _, m in bags.read_messages(path, [t.GOAL_POSE])]
+    widths = [lm.width_from_goal(m) for _, _, m in bags.read_messages(path, [t.GOAL_WIDTH])]
+    assert np.isclose(max(goals) - min(goals), 0.015) and widths[0] == 0.08 and widths[-1] == 0.0
+    ee = [msg.pose_position(m)[0] for _, _, m in bags.read_messages(path, [t.EE_POSE])]
+    assert ee[-1] - ee[0] > 0.01  # the arm followed

@@ -3,13 +3,15 @@ scripted teleop, an episode the recorder cannot create, an undecodable JPEG in p
 draws a warning that names it, and the node keeps running."""
 
 import json
+import signal
+import threading
 import time
 
 import numpy as np
 import pytest
 from std_srvs.srv import Trigger
 
-from ros_procs import call, monitor, node, stop
+from ros_procs import call, monitor, node, stop, wait_for
 from vital.io import bags
 from vital.io import messages as msg
 from vital.io import topics as t
@@ -66,15 +68,21 @@ def test_policy_node_holds_one_tick_for_an_undecodable_frame_and_goes_on(request
     for topic, data in messages:  # each at its header's stamp: a step's five streams together, 100 ms apart
         writer.write(topic, msg.stamp_ns(msg.deserialize(data, t.TYPES[topic]).header), data)
     bag = writer.close()
-    probe, out = monitor(tmp_path, [t.GOAL_POSE], duration=60)
+    probe, out = monitor(tmp_path, [t.GOAL_POSE], duration=120)
     # a generous stale_after: a loaded machine's late frames must not hold the tick instead
     policy = node("policy_node", f"policy:={tiny_act}", "autostart:=true", "stale_after:=5.0")
-    time.sleep(3.0)
-    replay = node("replay_node", f"bag:={bag}", "wait_for_subscribers:=1", "wait:=60.0")
-    assert replay.wait(90) == 0, replay.stdout.read()
+    said: list[str] = []
+    threading.Thread(target=lambda: said.extend(iter(policy.stdout.readline, "")), daemon=True).start()
+    # the bag over and over: on a loaded machine the policy's readers can match the replay's
+    # publishers seconds late, and what was sent before they matched never reaches them
+    replay = node("replay_node", f"bag:={bag}", "loop:=true")
+    bad_frame = f"holding for one tick: {t.camera_compressed('wrist')}: compressed image"
+    wait_for(lambda: any(bad_frame in line for line in said), 120, "policy_node to meet the undecodable frames")
+    time.sleep(4.0)  # the rest of the bag: good frames again
     assert policy.poll() is None  # still running
-    probe_log, policy_log = stop(probe, policy)
-    assert f"holding for one tick: {t.camera_compressed('wrist')}: compressed image" in policy_log, policy_log
+    stop(replay, probe)
+    policy.send_signal(signal.SIGINT)  # its output goes to the reader thread, so not through stop()
+    assert policy.wait(30) == 0, "".join(said)
     goals = json.loads(out.read_text())[t.GOAL_POSE]
     assert len(goals) > 20 and all(np.all(np.isfinite(g["position"])) for g in goals)
 

@@ -23,7 +23,7 @@ from vital.io import messages as msg
 from vital.io import topics as t
 from vital_nodes.bringup import BringupConfig, Graph
 
-from ros_procs import call, monitor, node, start, stop, wait_for, wait_matched
+from ros_procs import assert_teleoperated_episode, call, monitor, node, start, stop, wait_for, wait_matched
 
 H, W = 24, 32  # small camera images keep the graph light on two cores
 
@@ -316,13 +316,8 @@ def test_keyboard_teleop_drives_the_recorder_and_kill_9_keeps_finished_episodes(
     stop(sim, teleop)
 
     assert bags.scan(tmp_path) == {"finished": [first], "unfinished": [cut]}
+    assert_teleoperated_episode(first, "keyboard")
     meta = bags.read_metadata(first)
-    assert meta["custom_data"]["success"] == "True" and meta["custom_data"]["operator"] == "keyboard"
-    goals = [msg.pose_position(m)[0] for _, _, m in bags.read_messages(first, [t.GOAL_POSE])]
-    widths = [lm.width_from_goal(m) for _, _, m in bags.read_messages(first, [t.GOAL_WIDTH])]
-    assert np.isclose(max(goals) - min(goals), 0.015) and widths[0] == 0.08 and widths[-1] == 0.0
-    ee = [msg.pose_position(m)[0] for _, _, m in bags.read_messages(first, [t.EE_POSE])]
-    assert ee[-1] - ee[0] > 0.01  # the arm followed
 
     assert main(["bags", str(tmp_path)]) == 0
     assert f"unfinished: {cut} (cut short; --recover salvages the" in capsys.readouterr().out
@@ -427,7 +422,10 @@ def test_a_flooded_recorder_loses_nothing_or_counts_exactly_what_it_lost(small_b
     probe, status = monitor(tmp_path, [t.RECORDER_STATUS], duration=5)
     assert probe.wait(60) == 0
     call(t.RECORDER_START, Trigger, Trigger.Request())
-    replay = node("replay_node", f"bag:={source}", "rate:=5.0", "wait_for_subscribers:=1", "wait:=60.0")
+    # start_delay: the recorder's side of discovery can take seconds on a loaded machine, and what its
+    # readers have not matched yet they never get (nor can count: its first sequence number is the baseline)
+    replay = node("replay_node", f"bag:={source}", "rate:=5.0", "wait_for_subscribers:=1", "wait:=60.0",
+                  "start_delay:=5.0")
     assert replay.wait(180) == 0, replay.stdout.read()
     call(t.RECORDER_STOP, Trigger, Trigger.Request())
     episode = tmp_path / "usb_plug" / "episode_0000"
@@ -439,9 +437,13 @@ def test_a_flooded_recorder_loses_nothing_or_counts_exactly_what_it_lost(small_b
     recorded: dict[str, list[bytes]] = {}
     for topic, _, data in bags.read_raw_messages(episode):
         recorded.setdefault(topic, []).append(data)
+    # what a topic's publisher sent before the recorder's first message from it (a reader matches a new
+    # publisher some time after the publisher matched it; nothing sent in between reaches it)
+    before = json.loads(facts["before_first"])
     for topic, messages in sent.items():
         got = recorded.get(topic, [])
-        assert len(got) + lost.get(topic, 0) == len(messages), (topic, len(got), lost.get(topic, 0), len(messages))
+        assert len(got) + lost.get(topic, 0) + before.get(topic, 0) == len(messages), \
+            (topic, len(got), lost.get(topic, 0), before.get(topic, 0), len(messages))
         # what arrived came in the order sent, unchanged (DDS may pad the CDR to 4 bytes and flag it
         # in the encapsulation header: compare the payloads)
         payload = lambda data: data[4:].rstrip(b"\0")  # noqa: E731
@@ -451,4 +453,4 @@ def test_a_flooded_recorder_loses_nothing_or_counts_exactly_what_it_lost(small_b
     assert f"lost {facts['lost_total']}" in log
     print(f"flood: {sum(map(len, sent.values()))} messages sent on {len(sent)} topics, "
           f"{sum(map(len, recorded.values()))} recorded, {facts['lost_total']} lost ({facts['overflowed_total']} "
-          f"for want of queue room): {facts['lost']}")
+          f"for want of queue room): {facts['lost']}; before the first: {facts['before_first']}")

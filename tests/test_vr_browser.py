@@ -11,12 +11,10 @@ import numpy as np
 import pytest
 
 from vital.io import bags
-from vital.io import lab_messages as lm
-from vital.io import messages as msg
 from vital.io import topics as t
 from vital_nodes.teleop import VrSource
 
-from ros_procs import node, stop, wait_for
+from ros_procs import assert_teleoperated_episode, node, stop, wait_for
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
@@ -186,10 +184,4 @@ def test_the_page_in_chromium_teleoperates_the_sim_into_a_recorded_episode(brows
     wait_text(page, "recording", "idle", 30)
     stop(teleop, recorder, sim)
 
-    meta = bags.read_metadata(episode)
-    assert meta["custom_data"]["success"] == "True" and meta["custom_data"]["operator"] == "vr"
-    goals = [msg.pose_position(m)[0] for _, _, m in bags.read_messages(episode, [t.GOAL_POSE])]
-    widths = [lm.width_from_goal(m) for _, _, m in bags.read_messages(episode, [t.GOAL_WIDTH])]
-    assert np.isclose(max(goals) - min(goals), 0.015) and widths[0] == 0.08 and widths[-1] == 0.0
-    ee = [msg.pose_position(m)[0] for _, _, m in bags.read_messages(episode, [t.EE_POSE])]
-    assert ee[-1] - ee[0] > 0.01  # the arm followed
+    assert_teleoperated_episode(episode, "vr")

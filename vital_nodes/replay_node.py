@@ -45,6 +45,10 @@ class ReplayNode(Node):
             "s to wait for the sim's services or for subscribers", low=0.0, high=3600.0))
         self.declare_parameter("wait_for_subscribers", 0, describe(
             "topics mode: start once every topic has this many subscribers (0: at once)", low=0, high=1000))
+        self.declare_parameter("start_delay", 1.0, describe(
+            "topics mode: s between finding the subscribers and the first message, for DDS discovery to finish "
+            "on the subscribers' side too (what a volatile reader has not matched yet it never gets)",
+            low=0.0, high=600.0))
         p = lambda name: self.get_parameter(name).value  # noqa: E731
         bag, self.rate, self.loop, mode = Path(p("bag")), p("rate"), p("loop"), p("mode")
         if mode not in MODES:
@@ -67,8 +71,8 @@ class ReplayNode(Node):
             self._wait_for_subscribers(p("wait_for_subscribers"), p("wait"), "subscribers")
         self.get_logger().info(f"playing {len(self.messages)} messages of {bag} ({facts.get('task')} seed "
                                f"{facts.get('seed')}) at rate {self.rate}")
-        # topics mode gives DDS discovery a second to match subscribers; goals mode has matched the sim
-        self.delay_ns = 0 if mode == "goals" else 1_000_000_000
+        # goals mode has matched the sim (it waits for the first goal)
+        self.delay_ns = 0 if mode == "goals" else int(p("start_delay") * 1e9)
         self._restart()
         self.create_timer(0.002, self._play)
 

@@ -41,13 +41,18 @@ class StreamAccount:
     lost: int = 0       # sequence-number gaps + queue overflow
     overflowed: int = 0  # of which the queue had no room for
     gaps: int = 0       # intervals longer than 1.5 periods
+    # what the publisher had sent before the first message this episode got: sent before the episode
+    # began, or before this reader had matched a new publisher (DDS gives a volatile reader nothing of that)
+    before_first: int = 0
     last_sequence: int | None = None
     last_ns: int | None = None
 
     def arrived(self, log_ns: int, sequence: int | None, period_ns: float | None) -> None:
         self.received += 1
         if sequence is not None and sequence != SEQUENCE_UNSUPPORTED:
-            if self.last_sequence is not None and sequence > self.last_sequence + 1:
+            if self.last_sequence is None:
+                self.before_first = max(sequence - 1, 0)  # publisher sequence numbers start at 1
+            elif sequence > self.last_sequence + 1:
                 self.lost += sequence - self.last_sequence - 1
             self.last_sequence = sequence
         if period_ns and self.last_ns is not None and log_ns - self.last_ns > 1.5 * period_ns:
@@ -69,10 +74,13 @@ class Episode:
         return self.writer.path
 
     def report(self) -> dict:
-        """custom_data entries: lost and gaps per topic (JSON of the nonzero ones) and in total."""
+        """custom_data entries: lost, gaps and before_first per topic (JSON of the nonzero ones), and
+        lost and gaps in total."""
         lost = {topic: a.lost for topic, a in sorted(self.accounts.items()) if a.lost}
         gaps = {topic: a.gaps for topic, a in sorted(self.accounts.items()) if a.gaps}
+        before = {topic: a.before_first for topic, a in sorted(self.accounts.items()) if a.before_first}
         return {"lost": json.dumps(lost), "lost_total": sum(lost.values()), "gaps": json.dumps(gaps),
+                "before_first": json.dumps(before),
                 "gaps_total": sum(gaps.values()), "overflowed_total": sum(a.overflowed for a in self.accounts.values())}
 
 
