@@ -1,5 +1,5 @@
 """The 3-minute soak: the recording graph in real time, episode after episode (`vital bench soak`'s
-code; the 30-minute figures are in docs/reliability.md). Rates and memory are printed, not asserted
+code; the 30-minute figures go in docs/reliability.md). Rates and memory are printed, not asserted
 (they are the machine's); what must hold on any machine is asserted."""
 
 import json
