@@ -328,20 +328,12 @@ def test_keyboard_teleop_drives_the_recorder_and_kill_9_keeps_finished_episodes(
     assert bags.read_metadata(first) == meta  # untouched
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_vr_teleop_over_websocket_moves_the_arm_and_labels_the_episode(tmp_path, monkeypatch):
     from websockets.sync.client import connect
 
-    from vital_nodes.teleop import vr_test_client
+    from vital_nodes.teleop import free_port, vr_test_client
 
-    port = _free_port()
+    port = free_port()
     # HTTPS by default: the node makes its certificate on first start, kept under VITAL_CONFIG (where
     # this test's clients find it to trust)
     monkeypatch.setenv("VITAL_CONFIG", str(tmp_path / "config"))

@@ -12,7 +12,7 @@ import pytest
 
 from vital.io import bags
 from vital.io import topics as t
-from vital_nodes.teleop import VrSource
+from vital_nodes.teleop import VrSource, free_port
 
 from ros_procs import assert_teleoperated_episode, node, stop, wait_for
 
@@ -132,11 +132,7 @@ def test_a_lan_page_passes_its_token_to_the_socket(browser):
 def test_the_page_in_chromium_teleoperates_the_sim_into_a_recorded_episode(browser, tmp_path, monkeypatch):
     """sim_node, recorder_node and teleop_node as processes; the page clutches, moves the arm 15 mm,
     closes the gripper and presses start and success: the recorder's episode holds that motion."""
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     monkeypatch.setenv("VITAL_CONFIG", str(tmp_path / "config"))
     topics = [t.JOINT_STATES, t.EE_POSE, t.GRIPPER_STATES, t.GOAL_POSE, t.GOAL_WIDTH]
     sim = node("sim_node", "task:=usb_plug")

@@ -37,17 +37,9 @@ from vital.io import topics as t
 from .bench_graph import _percentiles
 from .bringup import NodeSpec
 from .ros import raw_subscription
-from .teleop import MAX_RATE_HZ, VrSource, client_tls
+from .teleop import MAX_RATE_HZ, VrSource, client_tls, free_port
 
 STEP_M = 0.005
-
-
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class _GoalWatch:
@@ -76,7 +68,7 @@ class _GoalWatch:
 def event_to_goal(rate_hz: float, events: int, frame_hz: float, seed: int = 0) -> dict:
     """Controller move -> goal on the topic, through teleop_node ticking at ``rate_hz``."""
     rng = np.random.default_rng(seed)
-    port = _free_port()
+    port = free_port()
     config = tempfile.mkdtemp(prefix="vital_vr_")  # where teleop_node makes the certificate this client trusts
     env = {**os.environ, "VITAL_CONFIG": config}
     nodes = [subprocess.Popen(NodeSpec(name, name, params).command(), env=env, stdout=subprocess.DEVNULL,

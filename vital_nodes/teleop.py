@@ -349,6 +349,15 @@ class VrSource:
         self.server.shutdown()
 
 
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port free on ``host`` now (for a VR server a test or benchmark starts as a process)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
 def qr_text(url: str) -> str:
     """``url`` as a QR code drawn in text for a terminal (the qrcode package), for a headset to scan."""
     import io
