@@ -73,3 +73,21 @@ def tiny_disk(tmp_path):
         pytest.skip(f"cannot mount a tmpfs here: {done.stderr.strip()}")
     yield mount
     subprocess.run(["umount", str(mount)], check=True)
+
+
+@pytest.fixture
+def read_only_disk(tmp_path):
+    """``(mount, fill)``: a 64 MiB tmpfs; ``fill(copy_into)`` writes into it with ``copy_into(mount)``
+    and remounts it read-only (root can write to any folder it chmods; a read-only mount it cannot)."""
+    mount = tmp_path / "ro"
+    mount.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64m", "tmpfs", str(mount)], capture_output=True, text=True)
+    if done.returncode:
+        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.strip()}")
+
+    def fill(copy_into) -> None:
+        copy_into(mount)
+        subprocess.run(["mount", "-o", "remount,ro", str(mount)], check=True)
+    yield mount, fill
+    subprocess.run(["umount", str(mount)], check=True)
+

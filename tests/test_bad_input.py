@@ -76,7 +76,8 @@ def test_policy_node_holds_one_tick_for_an_undecodable_frame_and_goes_on(request
     # the bag over and over: on a loaded machine the policy's readers can match the replay's
     # publishers seconds late, and what was sent before they matched never reaches them
     replay = node("replay_node", f"bag:={bag}", "loop:=true")
-    bad_frame = f"holding for one tick: {t.camera_compressed('wrist')}: compressed image"
+    # counted, the first one warned about; the tick holds the arm
+    bad_frame = f"{t.camera_compressed('wrist')}: ignored a message: compressed image does not decode"
     wait_for(lambda: any(bad_frame in line for line in said), 120, "policy_node to meet the undecodable frames")
     time.sleep(4.0)  # the rest of the bag: good frames again
     assert policy.poll() is None  # still running
@@ -113,3 +114,71 @@ def test_replay_node_refuses_a_damaged_bag_in_one_line(small_bags, tmp_path):
     log = replay.communicate(timeout=60)[0]
     assert replay.returncode == 2, log
     assert f"episode bag {bag} is damaged" in log and "Traceback" not in log
+
+
+def _variants(path, tmp_path):
+    """Damaged and foreign copies of a checkpoint, each named by what was done to it."""
+    import torch
+
+    data = path.read_bytes()
+    blob = torch.load(path, map_location="cpu", weights_only=True)
+    out = {}
+
+    def write(name, content):
+        out[name] = tmp_path / f"{name}.pt"
+        out[name].write_bytes(content) if isinstance(content, bytes) else torch.save(content, out[name])
+
+    rng = np.random.default_rng(0)
+    for fraction in (0.0, 0.001, 0.3, 0.9, 0.999):
+        write(f"cut_at_{fraction}", data[:int(len(data) * fraction)])
+    write("random_bytes", rng.integers(0, 256, 4096, dtype=np.uint8).tobytes())
+    write("json_text", b'{"kind": "vital_policy"}')
+    write("a_list", [1, 2, 3])
+    write("no_kind", {k: v for k, v in blob.items() if k != "kind"})
+    write("encoders_kind", {**blob, "kind": "vital_encoders"})
+    for key in ("config", "weights", "stats", "policy"):
+        write(f"without_{key}", {k: v for k, v in blob.items() if k != key})
+    config = json.loads(blob["config"])
+    write("unknown_config_key", {**blob, "config": json.dumps({**config, "flux_capacitor": 1.21})})
+    write("config_value_of_wrong_type", {**blob, "config": json.dumps({**config, "hidden_dim": "wide"})})
+    write("config_not_json", {**blob, "config": "{hidden_dim: 64"})
+    write("unknown_policy_kind", {**blob, "policy": "telepathy"})
+    write("stats_not_json", {**blob, "stats": "[["})
+    weights = dict(blob["weights"])
+    first = next(k for k, v in weights.items() if v.ndim == 2)
+    write("weights_of_other_shapes", {**blob, "weights": {**weights, first: torch.zeros(3, 3)}})
+    write("weights_missing_one", {**blob, "weights": {k: v for k, v in weights.items() if k != first}})
+    write("weights_with_an_extra", {**blob, "weights": {**weights, "extra.weight": torch.zeros(2)}})
+    return out
+
+
+def test_damaged_or_foreign_checkpoints_are_one_line_errors_naming_the_file(request, tmp_path):
+    """Every way a checkpoint can be cut short, foreign, or made by another version ends in one
+    ValueError line naming the file (the CLI prints it and exits 2): none escapes as torch's or a
+    dataclass's traceback, and none loads."""
+    pytest.importorskip("torch", reason="checkpoints need the learning extra")
+    from vital.models.config import load_resume_state
+    from vital.training.train import checkpoint_config, load_policy
+
+    tiny_act = request.getfixturevalue("tiny_act")
+    variants = _variants(tiny_act, tmp_path)
+    for name, path in variants.items():
+        # checkpoint_config reads the config alone: the weights' faults are load_policy's to find
+        weights_or_stats = name.startswith("weights") or name in ("without_weights", "without_stats", "stats_not_json")
+        for load in (load_policy,) if weights_or_stats else (load_policy, checkpoint_config):
+            with pytest.raises(ValueError) as caught:
+                load(path)
+            text = str(caught.value)
+            assert str(path) in text and "\n" not in text, (name, load.__name__, text)
+    # a resume state (no kind of its own) cut short or foreign: one line that says what to do
+    _, config = checkpoint_config(tiny_act)
+    for name in ("cut_at_0.3", "random_bytes", "a_list"):
+        with pytest.raises(ValueError, match=f"{name}.pt .*delete it"):
+            load_resume_state(variants[name], config)
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", "vital", "eval", "--policy", str(variants["weights_of_other_shapes"]),
+                           "--task", "usb_plug", "--trials", "1"], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2 and done.stderr.strip().count("\n") == 0, done.stderr
+    assert "weights_of_other_shapes.pt does not fit this version of vital" in done.stderr

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import os
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -26,7 +25,7 @@ from vital.io import bags
 
 from .bench_graph import SENSOR_TOPICS, _wait
 from .bringup import BringupConfig, Graph
-from .ros import raw_subscription
+from .ros import SpunNode, raw_subscription
 
 WINDOW_S = 10.0
 
@@ -35,20 +34,10 @@ class _RateWatch:
     """Messages a topic, counted per ``WINDOW_S`` window of arrival time, from a node on its own thread."""
 
     def __init__(self, topics) -> None:
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.signals import SignalHandlerOptions
-
-        self._rclpy = rclpy
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node("bench_soak", context=self.context)
+        self.spun = SpunNode("bench_soak")
         self.counts: dict[str, dict[int, int]] = {topic: {} for topic in topics}
-        for topic in topics:
-            raw_subscription(self.node, topic, lambda _, topic=topic: self._count(topic))
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        threading.Thread(target=self.executor.spin, daemon=True).start()
+        for topic in topics:  # before the first message can arrive: the executor spins already
+            raw_subscription(self.spun.node, topic, lambda _, topic=topic: self._count(topic))
 
     def _count(self, topic: str) -> None:
         window = int(time.monotonic() // WINDOW_S)
@@ -61,9 +50,7 @@ class _RateWatch:
                 for topic, counts in self.counts.items()}
 
     def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self._rclpy.shutdown(context=self.context)
+        self.spun.close()
 
 
 def _proc_stats(pid: int) -> tuple[float, int]:

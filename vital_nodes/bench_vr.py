@@ -26,9 +26,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import rclpy
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.signals import SignalHandlerOptions
 from websockets.sync.client import connect
 
 from vital.io import messages as msg
@@ -36,7 +33,7 @@ from vital.io import topics as t
 
 from .bench_graph import _percentiles
 from .bringup import NodeSpec
-from .ros import raw_subscription
+from .ros import SpunNode, raw_subscription
 from .teleop import MAX_RATE_HZ, VrSource, client_tls, free_port
 
 STEP_M = 0.005
@@ -46,23 +43,16 @@ class _GoalWatch:
     """Goals on the goal topic as (arrival monotonic time, x), from a node spun on its own thread."""
 
     def __init__(self) -> None:
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node("bench_vr", context=self.context)
         self.goals: list[tuple[float, float]] = []
-        raw_subscription(self.node, t.GOAL_POSE, self._on_goal)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        threading.Thread(target=self.executor.spin, daemon=True).start()
+        self.spun = SpunNode("bench_vr")
+        raw_subscription(self.spun.node, t.GOAL_POSE, self._on_goal)
 
     def _on_goal(self, data: bytes) -> None:
         x = msg.pose_position(msg.deserialize(data, t.TYPES[t.GOAL_POSE]))[0]
         self.goals.append((time.monotonic(), float(x)))
 
     def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.shutdown(context=self.context)
+        self.spun.close()
 
 
 def event_to_goal(rate_hz: float, events: int, frame_hz: float, seed: int = 0) -> dict:

@@ -42,8 +42,7 @@ class CameraNode(Node):
         self.get_logger().info(f"cameras {', '.join(self.cameras)} at {height} x {width}")
 
     def _on_state(self, data: bytes) -> None:
-        ns, episode, state = lm.parse_physics_state(data)
-        obs = self.mirror.follow(episode, state)
+        ns, obs = lm.follow_physics_state(self.mirror, data)
         cfg = self.mirror.lab.config
         for camera, rgb in obs["images"].items():
             k = intrinsics(self.mirror.lab.model, camera, cfg.height, cfg.width)

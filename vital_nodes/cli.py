@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib.util
 
 from vital.cli import main as vital_main
 from vital.cli.common import print_json, task_name
@@ -47,6 +48,19 @@ def _cmd_bench_soak(args: argparse.Namespace) -> int:
     report = bench_soak(minutes=args.minutes, task=args.task, height=args.height, width=args.width, out=args.out)
     print_json(report)
     return 1 if report["damaged"] or report["lost"] or report["overflowed"] or report["killed_at_stop"] else 0
+
+
+def _cmd_bench_fuzz_nodes(args: argparse.Namespace) -> int:
+    if importlib.util.find_spec("hypothesis") is None:  # the test extra's: one line rather than a traceback
+        raise SystemExit("vital bench fuzz-nodes: needs hypothesis (the test extra: pip install -e '.[test]')")
+    from .bench_fuzz_nodes import bench_fuzz_nodes
+
+    report = bench_fuzz_nodes(messages=args.messages, seed=args.seed, policy=args.policy, height=args.height,
+                              width=args.width, out=args.out, only=args.topics)
+    print_json(report)
+    stopped = [n for n, running in report["running_after"].items() if not running]
+    silent = [n for n, s in report["output_again_within_s"].items() if s is None]
+    return 1 if stopped or silent or report["findings"] or any(c != 0 for c in report["exit_codes"].values()) else 0
 
 
 def add_commands(sub, bench_sub) -> None:
@@ -100,6 +114,17 @@ def add_commands(sub, bench_sub) -> None:
     down.add_argument("--hang-s", type=float, default=5.0, help="a node still running this long after SIGINT hangs")
     down.add_argument("--seed", type=int, default=0, help="seed of the random run time before each signal")
     down.set_defaults(func=_cmd_bench_shutdown)
+    fuzz = bench_sub.add_parser("fuzz-nodes", help="random, malformed and extreme messages (hypothesis) on every "
+                                                   "topic the lab's nodes subscribe to: do they all live, and say so")
+    fuzz.add_argument("--messages", type=int, default=200, help="messages per topic (default: 200)")
+    fuzz.add_argument("--seed", type=int, default=0)
+    fuzz.add_argument("--topics", nargs="+", default=None, help="fuzz only these topics (default: every one "
+                                                                 "a node of the lab subscribes to)")
+    fuzz.add_argument("--policy", default=None, help="a `vital train` checkpoint: also fuzz policy_node")
+    fuzz.add_argument("--height", type=int, default=48)
+    fuzz.add_argument("--width", type=int, default=64)
+    fuzz.add_argument("--out", default=None, help="where the node logs and bags go (default: a temporary folder)")
+    fuzz.set_defaults(func=_cmd_bench_fuzz_nodes)
 
 
 def main(argv: list[str] | None = None) -> int:

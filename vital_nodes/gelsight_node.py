@@ -28,8 +28,8 @@ class GelSightNode(Node):
         raw_subscription(self, t.PHYSICS_STATE, self._on_state)
 
     def _on_state(self, data: bytes) -> None:
-        ns, episode, state = lm.parse_physics_state(data)
-        tactile = self.mirror.follow(episode, state)["tactile"]
+        ns, obs = lm.follow_physics_state(self.mirror, data)
+        tactile = obs["tactile"]
         preview = lab_preview(tactile) if self.publish_preview else None
         for topic, message in lm.tactile_messages(ns, tactile, preview):
             self.out[topic].publish(message)

@@ -36,7 +36,7 @@ from vital.io import messages as msg
 from vital.io import topics as t
 from vital.training.train import load_policy
 
-from .ros import describe, now_ns, raw_publisher, raw_subscription, run
+from .ros import bad_input, describe, now_ns, raw_publisher, raw_subscription, run
 
 
 class PolicyNode(Node):
@@ -110,11 +110,12 @@ class PolicyNode(Node):
                                    f"(std_srvs/SetBool) is called with true")
 
     def _on_message(self, topic: str, data: bytes) -> None:
-        try:
-            self.latest[topic] = (time.monotonic(), msg.deserialize(data, t.TYPES[topic]))
-        except Exception as error:  # noqa: BLE001 - bytes that are not the topic's CDR: drop them, say so
-            self.get_logger().warning(f"{topic}: dropped a message that does not deserialise ({error})",
-                                      throttle_duration_sec=1.0)
+        # bytes that are not the topic's CDR, or a non-finite arm state, are dropped and counted
+        # (vital_nodes.ros.BadInput); frames are decoded, and checked, only when a tick uses them
+        message = msg.deserialize(data, t.TYPES[topic])
+        if topic in lm.ARM_STATE_READERS:
+            lm.ARM_STATE_READERS[topic](message)
+        self.latest[topic] = (time.monotonic(), message)
 
     def _on_reset(self, request, response):
         self._reset_policy()
@@ -168,8 +169,8 @@ class PolicyNode(Node):
             self._reset_policy()
         try:
             obs = self._observation()
-        except ValueError as error:  # an undecodable frame: hold this tick, act on the next frame
-            self.get_logger().warning(f"holding for one tick: {error}", throttle_duration_sec=1.0)
+        except msg.BadMessage as error:  # an undecodable frame, say: hold this tick, act on the next frame
+            bad_input(self).record(error.topic or "observation", error)
             self._publish(self._observation_state())
             return
         action = np.asarray(self.policy.select_action(obs), dtype=float)

@@ -150,11 +150,7 @@ class RecorderNode(Node):
                                  gaps=report["gaps_total"], backlog=self.queue.backlog())
 
     def _on_truth(self, data: bytes) -> None:
-        try:
-            truth = lm.ground_truth_from_message(data)
-        except ValueError as error:  # one bad message loses nothing: the episode goes on
-            self.get_logger().warning(f"{t.GROUND_TRUTH}: ignored a message: {error}", throttle_duration_sec=1.0)
-            return
+        truth = lm.ground_truth_from_message(data)  # a bad one loses nothing: counted (BadInput), the episode goes on
         episode = {"task": truth["task"], "seed": truth["seed"], "pad": truth["pad"]}
         if t.OBJECT_POSES in self.topics and truth["task"] in t.OBJECT_NAMES:  # a sim bag: name its object poses
             episode.update(lm.object_facts(truth["task"]))
@@ -182,7 +178,7 @@ class RecorderNode(Node):
         elif event == "discard":
             ok, text = self.discard()
         else:
-            ok, text = False, f"unknown episode event {event!r}; valid: start, success, failure, discard"
+            raise msg.BadMessage("unknown episode event", f"{event[:40]!r}; valid: start, success, failure, discard")
         if not ok:
             self.get_logger().warning(f"{event}: {text}")
 

@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import faulthandler
+import functools
 import importlib
 import signal
 import threading
+import time
+import traceback
+from collections import Counter
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -16,6 +20,8 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from vital.io import topics
+from vital_nodes import STOP, request_stop
+from vital.io.messages import BadMessage
 
 _RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
 _DURABILITY = {"volatile": DurabilityPolicy.VOLATILE, "transient_local": DurabilityPolicy.TRANSIENT_LOCAL}
@@ -65,14 +71,92 @@ def raw_publisher(node: Node, topic: str, depth: int | None = None):
     return node.create_publisher(message_class(topics.topic_type(topic)), relative(topic), profile)
 
 
+class BadInput:
+    """The messages a node could not use, counted by topic and kind.
+
+    The first message of each kind draws a warning naming the topic and the fault; later ones of that
+    kind are counted, and said at most every ``summary_s`` while they keep coming; the totals are
+    logged when the node stops. A kind is a BadMessage's ``kind`` (what our readers and checks
+    raise) or, for any other exception, its class: a message our checks let through and our code
+    then failed on, so its first one is logged with the traceback (and the node still runs on).
+    """
+
+    def __init__(self, logger, summary_s: float = 10.0) -> None:
+        self.logger, self.summary_s = logger, summary_s
+        self.counts: Counter = Counter()
+        self._said: Counter = Counter()
+        self._said_at = time.monotonic()
+
+    def record(self, topic: str, error: BaseException) -> None:
+        expected = isinstance(error, BadMessage)
+        kind = getattr(error, "kind", None) or type(error).__name__
+        key = (getattr(error, "topic", None) or topic, kind)
+        self.counts[key] += 1
+        if self.counts[key] == 1:
+            detail = str(error) if expected else f"{type(error).__name__}: {error}"
+            self.logger.warning(f"{key[0]}: ignored a message: {detail[:300]} (first of its kind; the rest are counted)")
+            if not expected:
+                self.logger.error("".join(traceback.format_exception(error))[-2000:])
+        elif time.monotonic() - self._said_at >= self.summary_s:
+            self.logger.warning(f"bad messages since the last count: {self._since()}")
+
+    def _since(self) -> str:
+        new = self.counts - self._said
+        self._said, self._said_at = self.counts.copy(), time.monotonic()
+        return "; ".join(f"{topic} {kind}: {n}" for (topic, kind), n in sorted(new.items()))
+
+    def summary(self) -> str:
+        return "; ".join(f"{topic} {kind}: {n}" for (topic, kind), n in sorted(self.counts.items()))
+
+    def guard(self, topic: str, callback):
+        """``callback``, with what it raises on a message recorded here instead of ending the node."""
+        @functools.wraps(callback)  # keeps its signature: rclpy passes message info only to two-argument callbacks
+        def guarded(*args):
+            try:
+                callback(*args)
+            except Exception as error:  # noqa: BLE001 - one bad message must not end a node: counted, said
+                self.record(topic, error)
+        return guarded
+
+
+def bad_input(node: Node) -> BadInput:
+    """The node's BadInput (made on first use)."""
+    if getattr(node, "_bad_input", None) is None:
+        node._bad_input = BadInput(node.get_logger())
+    return node._bad_input
+
+
 def raw_subscription(node: Node, topic: str, callback, depth: int | None = None):
     """``callback(data: bytes)`` with each message's CDR bytes, unchanged (or ``callback(data, info)``
-    with rmw's message info: stamps and sequence numbers). ``depth`` overrides the topic's queue depth."""
+    with rmw's message info: stamps and sequence numbers). ``depth`` overrides the topic's queue depth.
+    What ``callback`` raises is counted and warned about by the node's BadInput, and the node goes on."""
     profile = qos(topic)
     if depth is not None:
         profile.depth = depth
-    return node.create_subscription(message_class(topics.topic_type(topic)), relative(topic), callback, profile,
-                                    raw=True)
+    return node.create_subscription(message_class(topics.topic_type(topic)), relative(topic),
+                                    bad_input(node).guard(topic, callback), profile, raw=True)
+
+
+class SpunNode:
+    """A node in an rclpy context of its own, spun on a daemon thread: for a benchmark or test that
+    watches (or feeds) the graph while its own thread does something else. ``close()`` ends it."""
+
+    def __init__(self, name: str) -> None:
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self._thread.join(timeout=5.0)  # a thread still in rcl at exit aborts the interpreter
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
 
 
 def now_ns(node: Node) -> int:
@@ -88,13 +172,15 @@ def run(node_class, args=None) -> int:
     parameters), or a parameter outside its declared range or type, is logged on one line and exits
     with 2.
     """
+    for signum in (signal.SIGINT, signal.SIGTERM):  # already, if run with -m: see vital_nodes/__init__.py
+        signal.signal(signum, request_stop)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1` prints where a node is stuck
-    stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
+    stop = STOP
     node = None
     try:
+        if stop.is_set():  # told to stop while it was starting: nothing to build
+            return 0
         node = node_class()
         while not stop.is_set():
             rclpy.spin_once(node, timeout_sec=0.1)
@@ -105,6 +191,8 @@ def run(node_class, args=None) -> int:
         pass
     finally:
         if node is not None:
+            if getattr(node, "_bad_input", None) is not None and node._bad_input.counts:
+                node.get_logger().warning(f"bad messages ignored: {node._bad_input.summary()}")
             node.destroy_node()  # nodes that hold resources release them in destroy_node
         rclpy.try_shutdown()
     return 0

@@ -119,15 +119,11 @@ class SimNode(Node):
         return SetParametersResult(successful=True)
 
     def _on_goal_pose(self, data: bytes) -> None:
-        self.poses.append(msg.pose_position(msg.deserialize(data, t.TYPES[t.GOAL_POSE])))
+        self.poses.append(lm.goal_position(msg.deserialize(data, t.TYPES[t.GOAL_POSE])))
         self._step_if_lockstep_goal()
 
     def _on_goal_width(self, data: bytes) -> None:
-        try:
-            self.widths.append(lm.width_from_goal(msg.deserialize(data, t.TYPES[t.GOAL_WIDTH])))
-        except ValueError as error:
-            self.get_logger().warning(f"{t.GOAL_WIDTH}: ignored: {error}", throttle_duration_sec=1.0)
-            return
+        self.widths.append(lm.width_from_goal(msg.deserialize(data, t.TYPES[t.GOAL_WIDTH])))
         self._step_if_lockstep_goal()
 
     def _step_if_lockstep_goal(self) -> None:

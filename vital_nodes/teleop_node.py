@@ -77,23 +77,23 @@ class TeleopNode(Node):
             self.create_timer(1.0 / self.get_parameter("rate_hz").value, self._tick)
 
     def _on_truth(self, data: bytes) -> None:
-        try:
-            truth = lm.ground_truth_from_message(data)
-        except ValueError as error:  # one bad message: skip it, the next step brings another
-            self.get_logger().warning(f"{t.GROUND_TRUTH}: ignored a message: {error}", throttle_duration_sec=1.0)
-            return
+        truth = lm.ground_truth_from_message(data)  # a bad one is counted (vital_nodes.ros.BadInput): the next step brings another
         if self.clutch is None or truth["step"] == 0:
             self.clutch = teleop.Clutch(truth["state"]["goal"], scale=1.0)
         self._apply(self.source.sample(truth))
 
     def _on_recorder_status(self, data: bytes) -> None:
+        text = msg.deserialize(data, t.TYPES[t.RECORDER_STATUS]).data
         try:
-            self.source.recording = json.loads(msg.deserialize(data, t.TYPES[t.RECORDER_STATUS]).data)["state"]
-        except (ValueError, KeyError, TypeError) as error:
-            self.get_logger().warning(f"{t.RECORDER_STATUS}: ignored a message: {error}", throttle_duration_sec=1.0)
+            state = json.loads(text)["state"]
+        except (ValueError, KeyError, TypeError, RecursionError):
+            raise msg.BadMessage("not a recorder status (JSON with a state)", repr(text[:60])) from None
+        if not isinstance(state, str):
+            raise msg.BadMessage("not a recorder status (JSON with a state)", repr(text[:60]))
+        self.source.recording = state
 
     def _on_ee_pose(self, data: bytes) -> None:
-        self.ee = msg.pose_position(msg.deserialize(data, t.TYPES[t.EE_POSE]))
+        self.ee = msg.finite(msg.pose_position(msg.deserialize(data, t.TYPES[t.EE_POSE])), "EE position")
 
     def _tick(self) -> None:
         if self.ee is None:

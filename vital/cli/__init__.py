@@ -40,6 +40,9 @@ def main(argv: list[str] | None = None, extra: Sequence[Callable] = ()) -> int:
     except ValueError as error:
         print(f"vital: error: {error}", file=sys.stderr)
         return 2
+    except OSError as error:  # a full or read-only disk, a folder gone: what, where, on one line
+        print(f"vital: error: {error}", file=sys.stderr)
+        return 2
     except ModuleNotFoundError as error:
         if error.name not in LEARNING_MODULES:
             raise

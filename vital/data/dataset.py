@@ -242,15 +242,30 @@ def _arrays(prep: Preprocessing) -> tuple[str, ...]:
     return (*ARRAYS, "objects") if prep.objects else ARRAYS
 
 
+class CacheUnwritable(OSError):
+    """A cache entry could not be stored (a full or read-only cache folder): the work stops, since
+    every episode after it would fail the same way; the bags are not at fault."""
+
+    def __str__(self) -> str:  # the text alone, without "[Errno 28]"
+        return str(self.args[-1])
+
+
 def store_entry(folder: Path, arrays: dict[str, np.ndarray], done: dict) -> None:
     """Write a cache entry atomically: the arrays as .npy files and a "done" file holding ``done``
-    (JSON), in a temporary folder renamed to ``folder``; readers trust only folders with "done"."""
+    (JSON), in a temporary folder renamed to ``folder``; readers trust only folders with "done".
+    CacheUnwritable if the folder's disk is full or read-only (the partial entry is removed)."""
     tmp = folder.with_name(folder.name + f".tmp{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    for name, array in arrays.items():
-        np.save(tmp / f"{name}.npy", array)
-    (tmp / "done").write_text(json.dumps(done))
+    try:
+        tmp.mkdir(parents=True)
+        for name, array in arrays.items():
+            np.save(tmp / f"{name}.npy", array)
+        (tmp / "done").write_text(json.dumps(done))
+    except OSError as error:
+        shutil.rmtree(tmp, ignore_errors=True)
+        text = (f"cache folder {folder.parent} cannot take {folder.name}: {error.strerror or error} (free space there, "
+                f"or give another with --cache or $VITAL_CACHE)")
+        raise (CacheUnwritable(error.errno, text) if error.errno else CacheUnwritable(text)) from None
     try:
         tmp.rename(folder)
     except OSError:  # another process (a DDP rank) finished the same entry first
@@ -286,6 +301,8 @@ def load_episodes(root: Path, prep: Preprocessing, cache_dir: Path | None = None
     for path in found["finished"]:
         try:
             episode = load_episode(path, prep, cache_dir)
+        except CacheUnwritable:  # not the bag's fault, and every bag after it would fail alike
+            raise
         except Exception as error:  # noqa: BLE001 - any unreadable bag is skipped, named, and the rest load
             print(f"skipping {path}: {type(error).__name__}: {error}".splitlines()[0], file=sys.stderr)
             continue

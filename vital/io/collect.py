@@ -34,6 +34,7 @@ from sim_bridge.operators import make_operator
 
 from . import bags
 from . import lab_messages as lm
+from .files import writable_folder
 
 STEP_NS = 100_000_000  # 10 Hz
 
@@ -99,6 +100,7 @@ def collect(task: str, episodes: int, out: Path, first_seed: int = 0, pad: str =
     if workers < 1:
         raise ValueError(f"--workers must be at least 1, got {workers}")
     seeds = list(range(first_seed, first_seed + episodes))
+    writable_folder(out, "bag root")
     job = dict(task=task, out=str(out), pad=pad, height=height, width=width, cameras=cameras, dart_noise=dart_noise,
                tactile_preview=tactile_preview)
     if workers == 1:

@@ -47,12 +47,33 @@ def goal_messages(ns: int, goal) -> list[tuple[str, bytes]]:
 
 
 def width_from_goal(message) -> float:
-    """The gripper width of a finger goal (a JointState of the two fingers), or ValueError saying
+    """The gripper width of a finger goal (a JointState of the two fingers), or BadMessage saying
     why it is not one."""
     if tuple(message.name) != t.FINGER_NAMES or len(message.position) != len(t.FINGER_NAMES):
-        raise ValueError(f"a gripper goal names {', '.join(t.FINGER_NAMES)} with one position each; got names "
-                         f"{list(message.name)} and {len(message.position)} positions")
-    return float(np.sum(message.position))
+        raise msg.BadMessage(f"a gripper goal names {', '.join(t.FINGER_NAMES)} with one position each",
+                             f"got names {list(message.name)[:4]} and {len(message.position)} positions")
+    return float(np.sum(msg.finite(message.position, "gripper goal")))
+
+
+def goal_position(message) -> np.ndarray:
+    """The position of an equilibrium-pose goal (PoseStamped), or BadMessage "not finite"."""
+    return msg.finite(msg.pose_position(message), "goal position")
+
+
+def ee_position(message) -> np.ndarray:
+    """The EE position of the robot state broadcaster's PoseStamped, or BadMessage "not finite"."""
+    return msg.finite(msg.pose_position(message), "EE position")
+
+
+def gripper_width(message) -> float:
+    """The gripper width of the fingers' JointState (the sum of both), or BadMessage."""
+    if len(message.position) != len(t.FINGER_NAMES):
+        raise msg.BadMessage("finger states have one position per finger", f"got {len(message.position)}")
+    return float(np.sum(msg.finite(message.position, "finger positions")))
+
+
+#: the arm's state in an observation, read (and checked) per topic
+ARM_STATE_READERS = {t.EE_POSE: ee_position, t.GRIPPER_STATES: gripper_width}
 
 
 def goal_from_messages(pose, width: float) -> np.ndarray:
@@ -65,15 +86,32 @@ def observation_from_messages(messages: dict, cameras: tuple[str, ...] = (), tac
     "ee_pos" and "gripper_width" from the EE pose and finger states, "images" of ``cameras`` from
     their JPEG streams, with ``tactile`` "tactile" from the strain map and with ``objects``
     "objects" (N x 7) from the sim-only object poses."""
-    obs = {"ee_pos": msg.pose_position(messages[t.EE_POSE]),
-           "gripper_width": float(np.sum(messages[t.GRIPPER_STATES].position))}
+    obs = {"ee_pos": _checked(ee_position, messages, t.EE_POSE),
+           "gripper_width": _checked(gripper_width, messages, t.GRIPPER_STATES)}
     if cameras:
-        obs["images"] = {c: _decoded(msg.compressed_to_array, messages, t.camera_compressed(c)) for c in cameras}
+        obs["images"] = {c: _checked(msg.compressed_to_array, messages, t.camera_compressed(c)) for c in cameras}
     if tactile:
-        obs["tactile"] = _decoded(msg.image_to_array, messages, t.TACTILE_STRAIN)
+        obs["tactile"] = _checked(_strain_map, messages, t.TACTILE_STRAIN)
     if objects:
-        obs["objects"] = msg.pose_array_to_array(messages[t.OBJECT_POSES])
+        obs["objects"] = _checked(lambda m: msg.finite(msg.pose_array_to_array(m), "poses"), messages, t.OBJECT_POSES)
     return obs
+
+
+def _strain_map(message) -> np.ndarray:
+    strain = msg.image_to_array(message)
+    if strain.dtype != np.float32 or strain.shape[2] != 3 or min(strain.shape[:2]) < 2:
+        raise msg.BadMessage("not a strain map", f"a 32FC3 image is one; got {message.encoding[:20]!r} "
+                             f"{strain.shape[0]} x {strain.shape[1]}")
+    return msg.finite(strain, "strain map").astype(np.float32)
+
+
+def _checked(decode, messages: dict, topic: str):
+    """``decode(messages[topic])``; a BadMessage (an undecodable JPEG, say) names the topic."""
+    try:
+        return decode(messages[topic])
+    except msg.BadMessage as error:
+        error.topic = topic
+        raise
 
 
 #: what a /sim/ground_truth message holds (sim_node._publish), and in its "state" (Lab.privileged_state)
@@ -82,31 +120,43 @@ GROUND_TRUTH_STATE_KEYS = ("ee_pos", "gripper_width", "goal", "objects", "step")
 
 
 def ground_truth_from_message(data: bytes) -> dict:
-    """The sim's ground truth from a /sim/ground_truth message's CDR bytes, or ValueError saying what
-    is wrong with it (not CDR of a String, not JSON, keys missing)."""
-    try:
-        text = msg.deserialize(data, t.TYPES[t.GROUND_TRUTH]).data
-    except Exception as error:  # noqa: BLE001 - rosbags raises several kinds on bytes that are not CDR
-        raise ValueError(f"not a std_msgs/String ({type(error).__name__}: {error})") from None
+    """The sim's ground truth from a /sim/ground_truth message's CDR bytes, or BadMessage saying what
+    is wrong with it (not CDR of a String, not JSON, keys missing, episode facts of the wrong type)."""
+    text = msg.deserialize(data, t.TYPES[t.GROUND_TRUTH]).data
     try:
         truth = json.loads(text)
-    except json.JSONDecodeError as error:
-        raise ValueError(f"not JSON ({error}): {text[:60]!r}") from None
+    except (json.JSONDecodeError, RecursionError) as error:
+        raise msg.BadMessage("not JSON", f"{error}: {text[:60]!r}") from None
     if not isinstance(truth, dict) or not isinstance(truth.get("state"), dict):
-        raise ValueError(f"not a ground truth object with a state: {text[:60]!r}")
+        raise msg.BadMessage("not a ground truth object with a state", f"{text[:60]!r}")
     missing = [k for k in GROUND_TRUTH_KEYS if k not in truth] + \
         [f"state.{k}" for k in GROUND_TRUTH_STATE_KEYS if k not in truth["state"]]
     if missing:
-        raise ValueError(f"ground truth lacks {', '.join(missing)}")
+        raise msg.BadMessage("ground truth lacks keys", ", ".join(missing))
+    wrong = [k for k, kind in (("task", str), ("pad", str), ("seed", int), ("step", int), ("stamp_ns", int))
+             if not isinstance(truth[k], kind) or isinstance(truth[k], bool)]
+    state = truth["state"]
+    for key, size in (("ee_pos", 3), ("goal", 4)):  # what the scripted operators read
+        if not _numbers(state[key], size):
+            wrong.append(f"state.{key}")
+    if not _is_number(state["gripper_width"]):
+        wrong.append("state.gripper_width")
+    objects = state["objects"]
+    needed = set(t.OBJECT_NAMES.get(truth["task"], ("(a known task)",)) if isinstance(truth["task"], str) else ())
+    if not (isinstance(objects, dict) and needed <= set(objects)
+            and all(isinstance(k, str) and (_numbers(v, 3) or _numbers(v, 7)) for k, v in objects.items())):
+        wrong.append("state.objects")
+    if wrong:
+        raise msg.BadMessage("ground truth with fields of the wrong type", ", ".join(wrong))
     return truth
 
 
-def _decoded(decode, messages: dict, topic: str) -> np.ndarray:
-    """``decode(messages[topic])``; a ValueError names the topic (an undecodable JPEG, say)."""
-    try:
-        return decode(messages[topic])
-    except ValueError as error:
-        raise ValueError(f"{topic}: {error}") from None
+def _numbers(value, size: int) -> bool:
+    return isinstance(value, list) and len(value) == size and all(_is_number(x) for x in value)
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and bool(np.isfinite(value))
 
 
 def object_array(task: str, objects: dict) -> np.ndarray:
@@ -168,7 +218,26 @@ def physics_state_message(ns: int, state: np.ndarray, episode: dict) -> tuple[st
 
 
 def parse_physics_state(data: bytes) -> tuple[int, dict, np.ndarray]:
-    """(stamp ns, episode dict, state vector) of a physics state message."""
+    """(stamp ns, episode dict, state vector) of a physics state message, or BadMessage."""
     message = msg.deserialize(data, t.TYPES[t.PHYSICS_STATE])
-    label = json.loads(message.layout.dim[0].label)
-    return label.pop("stamp_ns"), label, np.array(message.data)  # a writable copy: mj_setState needs one
+    try:
+        label = json.loads(message.layout.dim[0].label)
+        stamp_ns = label.pop("stamp_ns")
+    except (IndexError, ValueError, RecursionError, AttributeError, TypeError, KeyError):
+        raise msg.BadMessage("a physics state is labelled with JSON of its stamp and episode",
+                             f"{len(message.layout.dim)} dims") from None
+    if not (isinstance(stamp_ns, int) and isinstance(label.get("task"), str) and isinstance(label.get("seed"), int)
+            and isinstance(label.get("pad"), str) and isinstance(label.get("step"), int)):
+        raise msg.BadMessage("a physics state's episode is task, seed, pad and step", f"{str(label)[:80]}")
+    return stamp_ns, label, msg.finite(message.data, "physics state").copy()  # writable: mj_setState needs it
+
+
+def follow_physics_state(mirror, data: bytes) -> tuple[int, dict]:
+    """A mirror lab (sim_bridge.MirrorLab) moved to the physics state in ``data``: (stamp ns, its
+    observation); BadMessage for a state that is not one, or that names an episode or a size the
+    mirror cannot load."""
+    ns, episode, state = parse_physics_state(data)
+    try:
+        return ns, mirror.follow(episode, state)
+    except (ValueError, KeyError) as error:
+        raise msg.BadMessage("a physics state this lab cannot load", f"{type(error).__name__}: {error}"[:160]) from None

@@ -36,8 +36,30 @@ def serialize(msg) -> bytes:
     return bytes(TYPESTORE.serialize_cdr(msg, msg.__msgtype__))
 
 
+class BadMessage(ValueError):
+    """A message that cannot be used, and why. ``kind`` is the fault without its particulars ("not
+    finite", "not a std_msgs/msg/String"), so that nodes count bad messages by kind and warn once
+    per kind; ``topic``, where known, names the stream it came on."""
+
+    def __init__(self, kind: str, detail: str = "", topic: str | None = None) -> None:
+        super().__init__(f"{kind} ({detail})" if detail else kind)
+        self.kind, self.detail, self.topic = kind, detail, topic
+
+
 def deserialize(data: bytes, msgtype: str):
-    return TYPESTORE.deserialize_cdr(data, msgtype)
+    """The message of ``msgtype`` in CDR ``data``; BadMessage if the bytes are not one."""
+    try:
+        return TYPESTORE.deserialize_cdr(data, msgtype)
+    except Exception as error:  # noqa: BLE001 - rosbags raises many kinds (struct, index, unicode, ...) on bad bytes
+        raise BadMessage(f"not a {msgtype}", f"{type(error).__name__}: {error}"[:200]) from None
+
+
+def finite(values, what: str) -> np.ndarray:
+    """``values`` as a float array, or BadMessage "not finite" naming ``what``."""
+    array = np.asarray(values, dtype=np.float64)
+    if not np.all(np.isfinite(array)):
+        raise BadMessage("not finite", f"{what}: {array.ravel()[:8].tolist()}")
+    return array
 
 
 # --- builders: numpy in, CDR bytes out ---------------------------------------------------------
@@ -156,17 +178,24 @@ def image_to_array(msg) -> np.ndarray:
     try:
         dtype, channels = _ENCODINGS[msg.encoding]
     except KeyError:
-        raise ValueError(f"image encoding {msg.encoding!r} not supported; supported: {', '.join(_ENCODINGS)}") from None
-    rows = np.asarray(msg.data, dtype=np.uint8).reshape(msg.height, msg.step)
+        raise BadMessage("image encoding not supported",
+                         f"{msg.encoding[:40]!r}; supported: {', '.join(_ENCODINGS)}") from None
     row_bytes = msg.width * channels * np.dtype(dtype).itemsize
+    if msg.step < row_bytes or len(msg.data) != msg.height * msg.step:
+        raise BadMessage("image size does not match its data", f"{msg.height} x {msg.width} {msg.encoding}, step "
+                         f"{msg.step}, {len(msg.data)} bytes")
+    rows = np.asarray(msg.data, dtype=np.uint8).reshape(msg.height, msg.step)
     return rows[:, :row_bytes].copy().view(dtype).reshape(msg.height, msg.width, channels)
 
 
 def compressed_to_array(msg) -> np.ndarray:
     """RGB uint8 array of a JPEG/PNG sensor_msgs/CompressedImage."""
-    bgr = cv2.imdecode(np.asarray(msg.data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    try:
+        bgr = cv2.imdecode(np.asarray(msg.data, dtype=np.uint8), cv2.IMREAD_COLOR) if len(msg.data) else None
+    except cv2.error:  # OpenCV asserts on some malformed headers instead of returning None
+        bgr = None
     if bgr is None:
-        raise ValueError(f"compressed image ({msg.format!r}, {len(msg.data)} bytes) does not decode")
+        raise BadMessage("compressed image does not decode", f"{msg.format[:40]!r}, {len(msg.data)} bytes")
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 

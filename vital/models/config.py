@@ -7,6 +7,7 @@ parsed by the field's type and the dataclass validates them.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import types
@@ -79,6 +80,55 @@ def resumable(config_json: str) -> dict:
     return {k: v for k, v in json.loads(config_json).items() if k not in RUN_FIELDS}
 
 
+@contextlib.contextmanager
+def contents_of(path: Path, what: str):
+    """Within it, what goes wrong making use of a saved file's contents (a key missing, a config key
+    this version does not know, weights of other shapes, a value of the wrong type) becomes one
+    ValueError line naming the file, not a traceback from deep in torch or a dataclass."""
+    try:
+        yield
+    except ValueError as error:
+        if str(path) in str(error):
+            raise
+        raise ValueError(f"{what} {path}: {_first_lines(error)}") from None
+    except (KeyError, TypeError, RuntimeError, AttributeError, IndexError) as error:
+        raise ValueError(f"{what} {path} does not fit this version of vital (damaged, or made by another): "
+                         f"{type(error).__name__}: {_first_lines(error)}") from None
+
+
+def _first_lines(error: BaseException, limit: int = 240) -> str:
+    """An exception's text on one line: torch's state-dict errors list every mismatch on a line of its own."""
+    lines = [line.strip() for line in str(error).splitlines() if line.strip()]
+    text = "; ".join(lines[:3]) + (f"; and {len(lines) - 3} more" if len(lines) > 3 else "")
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def save_atomically(obj, path: Path) -> None:
+    """``torch.save(obj, path)`` that never leaves a partial file at ``path``: written beside it,
+    flushed to disk, then renamed over it. On a full or read-only disk the OSError propagates, the
+    partial copy is removed and the file that was at ``path`` (the last good checkpoint) stays."""
+    import os
+
+    import torch
+
+    path = Path(path)
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    try:
+        with open(tmp, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException as error:
+        tmp.unlink(missing_ok=True)
+        cause = error
+        while cause is not None and not isinstance(cause, OSError):  # torch's zip writer wraps the OSError
+            cause = cause.__context__
+        if cause is not None and cause is not error:
+            raise OSError(cause.errno, f"cannot write {path}: {cause.strerror or cause}") from None
+        raise
+
+
 def load_saved(path: Path, kind: str, what: str, command: str) -> dict:
     """The dict that ``command`` saved at ``path`` with ``"kind": kind``; a one-line ValueError naming
     the file if it is missing, unreadable or of another kind."""
@@ -90,7 +140,8 @@ def load_saved(path: Path, kind: str, what: str, command: str) -> dict:
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # truncated, not a torch file, or holding objects weights_only refuses
-        raise ValueError(f"{what} {path} cannot be read: {type(err).__name__}") from None
+        raise ValueError(f"{what} {path} cannot be read (truncated, or not a torch file): {type(err).__name__}: "
+                         f"{_first_lines(err, 160)}") from None
     if not isinstance(blob, dict) or blob.get("kind") != kind:
         raise ValueError(f"{path} is not a `{command}` {what}")
     return blob
@@ -103,7 +154,13 @@ def load_resume_state(path: Path, config) -> dict | None:
         return None
     import torch
 
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # noqa: BLE001 - cut short by a kill mid-write, or not a torch file
+        raise ValueError(f"resume state {path} cannot be read ({type(err).__name__}: {_first_lines(err, 160)}); "
+                         "delete it to start the run afresh") from None
+    if not isinstance(state, dict) or not isinstance(state.get("config"), str):
+        raise ValueError(f"{path} is not the resume state of an interrupted run; delete it to start afresh")
     if resumable(state["config"]) != resumable(to_json(config)):
         raise ValueError(f"{path} was made with another configuration (only {', '.join(RUN_FIELDS)} may change); "
                          "delete it or use the same one")

@@ -28,7 +28,8 @@ import torch
 from tqdm import tqdm
 
 from ..data.dataset import Episode, Preprocessing, load_episodes, normalisation_stats, sample_timesteps, split_episodes
-from ..models.config import load_resume_state, to_json
+from ..io.files import writable_folder
+from ..models.config import contents_of, load_resume_state, save_atomically, to_json
 from ..models.normalisation import Normaliser
 from ..models.pretraining.configuration_pretraining import PretrainConfig
 from ..models.pretraining.modeling_pretraining import VitalModel, build_model, contrastive_loss, retrieval_top1
@@ -82,7 +83,7 @@ def evaluate(model: VitalModel, config: PretrainConfig, episodes: list[Episode],
 
 def save_encoders(path: Path, model: VitalModel, config: PretrainConfig, stats: dict, metrics: dict) -> None:
     """The pretraining artefact: config, statistics and weights, loadable with weights_only=True."""
-    torch.save({
+    save_atomically({
         "kind": "vital_encoders",
         "config": to_json(config),
         "stats": json.dumps(stats),
@@ -122,6 +123,7 @@ def pretrain(bags: Path, config: PretrainConfig, out: Path, cache_dir: Path | No
              loader_workers: int | None = None) -> dict:
     """Run (or resume) pretraining on ``device`` (auto|cpu|cuda|cuda:N); returns the metrics
     written to metrics.json. ``loader_workers``: see `vital.training.loader.step_loader`."""
+    writable_folder(Path(out).parent, "the encoders file's folder")  # before the hours of pretraining that end there
     dist = Distributed.start_run(config, "episodes_per_step", out, device)
     device, out = dist.device, Path(out)
     min_length = (config.n_samples - 1) * config.dt_min + 1
@@ -143,11 +145,12 @@ def pretrain(bags: Path, config: PretrainConfig, out: Path, cache_dir: Path | No
     start, history, metrics = 0, [], {}
     state = load_resume_state(resume_path, config)
     if state is not None:
-        model.load_state_dict(state["model"])
-        optimiser.load_state_dict(state["optimiser"])
-        if "scaler" in state:
-            scaler.load_state_dict(state["scaler"])
-        start, history, metrics = int(state["step"]), json.loads(state["history"]), json.loads(state["metrics"])
+        with contents_of(resume_path, "resume state"):
+            model.load_state_dict(state["model"])
+            optimiser.load_state_dict(state["optimiser"])
+            if "scaler" in state:
+                scaler.load_state_dict(state["scaler"])
+            start, history, metrics = int(state["step"]), json.loads(state["history"]), json.loads(state["metrics"])
         log(f"resuming from step {start}")
     else:
         before = evaluate(model, config, val, val_picks, norm, device=device) if val else {}
@@ -157,10 +160,9 @@ def pretrain(bags: Path, config: PretrainConfig, out: Path, cache_dir: Path | No
 
     def save_resume(step: int) -> None:
         if dist.rank == 0:
-            tmp = resume_path.with_name(resume_path.name + ".tmp")
-            torch.save({"config": to_json(config), "model": cpu_state_dict(model), "optimiser": optimiser.state_dict(),
-                        "scaler": scaler.state_dict(), "step": step, "history": json.dumps(history), "metrics": json.dumps(metrics)}, tmp)
-            tmp.replace(resume_path)
+            save_atomically({"config": to_json(config), "model": cpu_state_dict(model),
+                             "optimiser": optimiser.state_dict(), "scaler": scaler.state_dict(), "step": step,
+                             "history": json.dumps(history), "metrics": json.dumps(metrics)}, resume_path)
 
     images_per_step = config.episodes_per_step * config.n_samples * (len(config.cameras) + 1)
     steps = range(start, config.steps)

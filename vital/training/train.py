@@ -33,7 +33,9 @@ from ..data.dataset import (Episode, Preprocessing, channel_stats, load_episodes
                             trim_idle_start)
 from ..data.feature_cache import attach_features, feature_stats
 from ..io import bags as bag_files
-from ..models.config import from_json, load_resume_state, load_saved, to_json, with_overrides
+from ..io.files import writable_folder
+from ..models.config import (contents_of, from_json, load_resume_state, load_saved, save_atomically, to_json,
+                             with_overrides)
 from ..models.policies import PROFILES, Policy, PolicyConfig, policy_class
 from .device import autocast, cpu_state_dict, grad_scaler, resolve_device, to_device
 from .distributed import Distributed
@@ -136,9 +138,9 @@ def random_picks(episodes: list[Episode], count: int, rng: np.random.Generator) 
 
 def save_policy(path: Path, policy: Policy, metrics: dict) -> None:
     """A policy checkpoint with CPU tensors, whatever device trained it."""
-    torch.save({"kind": "vital_policy", "policy": policy.name, "config": to_json(policy.config),
-                "stats": json.dumps(policy.stats), "metrics": json.dumps(metrics),
-                "weights": cpu_state_dict(policy)}, path)
+    save_atomically({"kind": "vital_policy", "policy": policy.name, "config": to_json(policy.config),
+                     "stats": json.dumps(policy.stats), "metrics": json.dumps(metrics),
+                     "weights": cpu_state_dict(policy)}, path)
 
 
 def load_policy(path: Path, modality: str | None = None, device: str | torch.device = "cpu",
@@ -147,19 +149,22 @@ def load_policy(path: Path, modality: str | None = None, device: str | torch.dev
     when given, must match the checkpoint's. ``overrides`` (``key=value``) change its deployment
     settings, the config's ``DEPLOYMENT_FIELDS`` (ACT's ensembling, DP's re-planning and sampler)."""
     blob = load_saved(path, "vital_policy", "policy checkpoint", "vital train")
-    cls, config = _deployed_config(blob, overrides)
-    if modality is not None and modality != config.modality:
-        raise ValueError(f"{path} is a {config.modality} {cls.name} policy; it cannot run as {modality}")
-    policy = cls(config, json.loads(blob["stats"]))
-    policy.load_state_dict(blob["weights"])
-    policy.metrics = json.loads(blob["metrics"])
+    with contents_of(path, "policy checkpoint"):
+        cls, config = _deployed_config(blob, overrides)
+        if modality is not None and modality != config.modality:
+            raise ValueError(f"{path} is a {config.modality} {cls.name} policy; it cannot run as {modality}")
+        policy = cls(config, json.loads(blob["stats"]))
+        policy.load_state_dict(blob["weights"])
+        policy.metrics = json.loads(blob["metrics"])
     return policy.to(resolve_device(device)).for_inference()
 
 
 def checkpoint_config(path: Path, overrides: list[str] | tuple[str, ...] = ()) -> tuple[str, PolicyConfig]:
     """The policy kind ("act", "diffusion") and config a checkpoint would run with under
     ``overrides``, as `load_policy` checks them, without building the model."""
-    cls, config = _deployed_config(load_saved(path, "vital_policy", "policy checkpoint", "vital train"), overrides)
+    blob = load_saved(path, "vital_policy", "policy checkpoint", "vital train")
+    with contents_of(path, "policy checkpoint"):
+        cls, config = _deployed_config(blob, overrides)
     return cls.name, config
 
 
@@ -291,6 +296,7 @@ def train(policy_name: str, bags: Path, config, out: Path, cache_dir: Path | Non
     worker processes (None: `vital.training.loader.default_workers`). ``keep_snapshots``: keep every rolled-out
     snapshot (<out stem>.stepNNNNNNN.pt) rather than only the best, for `vital curve --run`."""
     cls = policy_class(policy_name)
+    writable_folder(Path(out).parent, "the checkpoint's folder")  # before the hours of training that end there
     dist = Distributed.start_run(config, "batch_size", out, device)
     device, out, main = dist.device, Path(out), dist.rank == 0
     policy, optimiser, train_eps, val_eps = setup(policy_name, bags, config, cache_dir, device, progress=progress and main)
@@ -309,15 +315,16 @@ def train(policy_name: str, bags: Path, config, out: Path, cache_dir: Path | Non
     start, best, metrics = 0, float("inf"), {}
     state = load_resume_state(resume_path, config)
     if state is not None:
-        policy.load_state_dict(state["weights"])
-        optimiser.load_state_dict(state["optimiser"])
-        schedule.load_state_dict(state["schedule"])
-        if "scaler" in state:
-            scaler.load_state_dict(state["scaler"])
-        if ema is not None:
-            ema.load_state_dict(state["ema"])
-        if "torch_rng" in state:  # states saved before it was kept resume with a fresh stream
-            torch.set_rng_state(state["torch_rng"])
+        with contents_of(resume_path, "resume state"):
+            policy.load_state_dict(state["weights"])
+            optimiser.load_state_dict(state["optimiser"])
+            schedule.load_state_dict(state["schedule"])
+            if "scaler" in state:
+                scaler.load_state_dict(state["scaler"])
+            if ema is not None:
+                ema.load_state_dict(state["ema"])
+            if "torch_rng" in state:  # states saved before it was kept resume with a fresh stream
+                torch.set_rng_state(state["torch_rng"])
         if "cuda_rng" in state and device.type == "cuda":
             torch.cuda.set_rng_state(state["cuda_rng"], device)
         start, best, metrics = int(state["step"]), float(state["best"]), json.loads(state["metrics"])
@@ -341,9 +348,7 @@ def train(policy_name: str, bags: Path, config, out: Path, cache_dir: Path | Non
                 state["cuda_rng"] = torch.cuda.get_rng_state(device)
             if ema is not None:
                 state["ema"] = cpu_state_dict(ema)
-            tmp = resume_path.with_name(resume_path.name + ".tmp")
-            torch.save(state, tmp)
-            tmp.replace(resume_path)
+            save_atomically(state, resume_path)
 
     def check_rollouts(step: int, val_loss: float) -> None:
         """Roll the current model out (`vital.eval.curves`); keep it as ``out`` if it is the best so far."""

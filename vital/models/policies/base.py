@@ -24,6 +24,7 @@ from ...data.dataset import fit
 from ...data.features import CAMERA_NAMES
 from ..encoders import LAYER_CHANNELS
 from ..normalisation import Normalisation
+from ..config import contents_of
 from ..pretraining.modeling_pretraining import load_encoders
 from .augment import random_shift
 from .chunking import ChunkQueue
@@ -344,10 +345,11 @@ class Policy(nn.Module):
     def load_pretrained(self, path: str) -> None:
         """Initialise the encoders from a `vital pretrain` file; freeze the tactile one if configured."""
         blob = load_encoders(path)
-        for encoder in self.vision_encoders():
-            encoder.load_state_dict(blob["vision_encoder"])
-        if hasattr(self, "tactile_encoder"):
-            self.tactile_encoder.load_state_dict(blob["tactile_encoder"])
+        with contents_of(path, "encoders file"):
+            for encoder in self.vision_encoders():
+                encoder.load_state_dict(blob["vision_encoder"])
+            if hasattr(self, "tactile_encoder"):
+                self.tactile_encoder.load_state_dict(blob["tactile_encoder"])
             self.tactile_encoder.requires_grad_(not self.config.freeze_tactile)
 
     def optim_groups(self) -> list[dict]:

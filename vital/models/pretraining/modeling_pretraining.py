@@ -17,7 +17,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ...data.features import POSITION_DIM
-from ..config import from_json, load_saved
+from ..config import contents_of, from_json, load_saved
 from ..encoders import FEATURE_DIM, ResNet18, load_torchvision_weights
 from .configuration_pretraining import PretrainConfig
 
@@ -88,5 +88,6 @@ def build_model(config: PretrainConfig) -> VitalModel:
 def load_encoders(path: Path) -> dict:
     """{config, stats, metrics, vision_encoder, tactile_encoder, heads} of a ``vital pretrain`` file."""
     blob = load_saved(path, "vital_encoders", "encoders file", "vital pretrain")
-    return {**blob, "config": from_json(PretrainConfig, blob["config"]), "stats": json.loads(blob["stats"]),
-            "metrics": json.loads(blob["metrics"])}
+    with contents_of(path, "encoders file"):
+        return {**blob, "config": from_json(PretrainConfig, blob["config"]), "stats": json.loads(blob["stats"]),
+                "metrics": json.loads(blob["metrics"])}
