@@ -63,12 +63,37 @@ def to_json(config) -> str:
 
 def from_json(cls, text: str):
     """Rebuild a config dataclass from ``to_json`` output (lists become tuples again)."""
-    values = json.loads(text)
+    try:
+        values = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise ValueError(f"its config is not JSON ({error})") from None
+    if not isinstance(values, dict):
+        raise ValueError(f"its config is not a JSON object: {text[:60]!r}")
     hints = typing.get_type_hints(cls)
+    unknown = sorted(set(values) - set(hints))
+    if unknown:
+        raise ValueError(f"its config has fields {cls.__name__} does not know: {', '.join(unknown)} "
+                         "(made by another version of vital?)")
     for key, value in values.items():
         if isinstance(value, list) and typing.get_origin(hints.get(key)) is tuple:
             values[key] = tuple(value)
+        elif not _json_fits(value, hints[key]):
+            raise ValueError(f"its config field {key} should be {getattr(hints[key], '__name__', hints[key])}, "
+                             f"not {value!r}"[:200])
     return cls(**values)
+
+
+def _json_fits(value, hint) -> bool:
+    """Whether a JSON value can be a field of type ``hint`` (plain int, float, str, bool; others unchecked)."""
+    if hint is bool:
+        return isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if hint is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if hint is str:
+        return isinstance(value, str)
+    return True
 
 
 RUN_FIELDS = ("steps", "val_every", "threads")  # may differ between a run and its resumption
@@ -87,6 +112,8 @@ def contents_of(path: Path, what: str):
     ValueError line naming the file, not a traceback from deep in torch or a dataclass."""
     try:
         yield
+    except json.JSONDecodeError as error:  # statistics or metrics
+        raise ValueError(f"{what} {path} holds text that is not JSON ({error})") from None
     except ValueError as error:
         if str(path) in str(error):
             raise
@@ -140,6 +167,8 @@ def load_saved(path: Path, kind: str, what: str, command: str) -> dict:
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # truncated, not a torch file, or holding objects weights_only refuses
+        if path.stat().st_size == 0:
+            raise ValueError(f"{what} {path} is empty (a write cut short?)") from None
         raise ValueError(f"{what} {path} cannot be read (truncated, or not a torch file): {type(err).__name__}: "
                          f"{_first_lines(err, 160)}") from None
     if not isinstance(blob, dict) or blob.get("kind") != kind:
