@@ -66,6 +66,24 @@ def test_vital_bringup_stops_every_node_and_closes_the_recording(tmp_path, how):
     assert bags.read_metadata(episode)["custom_data"]["success"] == "unknown"
 
 
+def test_a_node_told_to_stop_while_it_imports_exits_0_without_a_traceback():
+    """Ctrl-C in the second or more a node spends importing (numpy, MuJoCo, rclpy) is kept and
+    acted on once the node starts (vital_nodes/__init__.py), not raised as KeyboardInterrupt from
+    inside an import."""
+    from pathlib import Path
+
+    proc = subprocess.Popen([sys.executable, "-m", "vital_nodes.sim_node"], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    maps = Path(f"/proc/{proc.pid}/maps")
+    deadline = time.monotonic() + 60
+    while "_multiarray_umath" not in maps.read_text():  # numpy loads after vital_nodes/__init__.py has run
+        assert time.monotonic() < deadline and proc.poll() is None, "sim_node never imported numpy"
+        time.sleep(0.005)
+    proc.send_signal(signal.SIGINT)
+    out = proc.communicate(timeout=60)[0]
+    assert proc.returncode == 0 and "Traceback" not in out and "KeyboardInterrupt" not in out, out
+
+
 def test_recorded_bag_opens_with_both_readers(recorded):
     meta = yaml.safe_load((recorded / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert meta["version"] == 9 and meta["custom_data"]["task"] == "usb_plug"
@@ -76,14 +94,18 @@ def test_recorded_bag_opens_with_both_readers(recorded):
     assert types == {topic: t.TYPES[topic] for topic in t.RECORDED_TOPICS}
     seconds = meta["duration"]["nanoseconds"] / 1e9
     assert seconds > 3
+    # what the recorder's readers matched too late to get (slow discovery on a loaded machine: seconds
+    # of one sensor at the first episode's start, once) is reported, per topic, not silently missing
+    early = json.loads(meta["custom_data"]["before_first"])
     for topic, count in counts.items():  # ~10 Hz on every topic; latched ones once, at the episode's start
         if topic in t.LATCHED_TOPICS:
             assert count == 1, (topic, count)
         else:
-            assert abs(count - 10 * seconds) <= 0.15 * 10 * seconds + 2, (topic, count, seconds)
+            sent = count + early.get(topic, 0)
+            assert abs(sent - 10 * seconds) <= 0.15 * 10 * seconds + 2, (topic, count, early.get(topic), seconds)
     # the sim waited for the whole graph: each sensor has the frame of the first state recorded
     first_stamps = {}
-    sensors = [t.TACTILE_STRAIN, *map(t.camera_compressed, CAMERA_NAMES)]
+    sensors = [topic for topic in (t.TACTILE_STRAIN, *map(t.camera_compressed, CAMERA_NAMES)) if not early.get(topic)]
     for topic, _, message in bags.read_messages(recorded, [t.JOINT_STATES, *sensors]):
         first_stamps.setdefault(topic, msg.stamp_ns(message.header))
     assert all(stamp <= first_stamps[t.JOINT_STATES] for stamp in first_stamps.values()), first_stamps
@@ -144,7 +166,9 @@ def test_bad_goals_are_rejected_or_clamped_and_the_sim_runs_on(tmp_path):
     sim.send_signal(signal.SIGINT)
     log = sim.communicate(timeout=10)[0]
     assert sim.returncode == 0, log
-    assert "goal rejected, holding the last one: goal must be finite" in log
+    # refused on arrival (counted: vital_nodes.ros.BadInput), the last goal held
+    assert f"{t.GOAL_POSE}: ignored a message: not finite (goal position: [0.5, 0.0, nan])" in log
+    assert f"bad messages ignored: {t.GOAL_POSE} not finite: 3" in log
     assert "outside the workspace, clamped to" in log
     poses = json.loads(out.read_text())[t.EE_POSE]
     assert len(poses) > 30 and all(np.all(np.isfinite(p["position"])) for p in poses)

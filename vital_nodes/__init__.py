@@ -12,12 +12,17 @@ def request_stop(*_) -> None:
     STOP.set()
 
 
+#: the modules that are nodes (``python -m vital_nodes.<node>``)
+NODE_MODULES = ("sim_node", "camera_node", "gelsight_node", "teleop_node", "recorder_node", "replay_node",
+                "monitor_node", "policy_node")
+
 # A node run as `python -m vital_nodes.<node>` (vital bringup, the tests) that is told to stop while
 # it still imports (a second or more on a loaded machine) would raise KeyboardInterrupt from deep in
-# an import, with a traceback, or, caught by the wrong handler, never stop: the request is kept
-# instead, from the first line run, and the node exits 0 as soon as it starts. While the package
-# is imported under -m, sys.argv[0] is "-m" (the `vital` command and library use keep Python's handlers).
-if sys.argv[:1] == ["-m"]:
+# an import, with a traceback: the request is kept instead, from this package's first line, and the
+# node exits 0 as soon as it starts. Only for the node modules: `vital` (vital_nodes.cli) and library
+# use keep Python's own handlers.
+_argv = getattr(sys, "orig_argv", [])
+if "-m" in _argv[:-1] and _argv[_argv.index("-m") + 1] in {f"vital_nodes.{name}" for name in NODE_MODULES}:
     for _signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(_signum, request_stop)
 

@@ -2,7 +2,7 @@
 subscribe to, over real DDS, and whether every node lives through them.
 
 The lab's nodes run as processes (sim_node in real time, camera_node with the wrist and front cameras
-or the policy's, gelsight_node,
+or the policy's and the wrist, gelsight_node,
 the scripted teleop_node, recorder_node recording, and policy_node when a checkpoint is given). The
 topics to fuzz are read off the ROS graph: each topic of vital.io.topics that one of those nodes
 subscribes to. For each, a hypothesis strategy draws ``messages`` messages from five generators:
@@ -265,12 +265,8 @@ OUTPUTS = {"sim_node": t.GROUND_TRUTH, "camera_node": t.camera_compressed("wrist
            "teleop_node": t.GOAL_POSE, "recorder_node": t.RECORDER_STATUS, "policy_node": t.GOAL_POSE}
 
 
-def _specs(out: Path, policy: str | None, height: int, width: int) -> list[NodeSpec]:
-    cameras = list(CAMERAS)
-    if policy:  # the cameras the policy reads (and the wrist, whose image shows the cameras work)
-        from vital.training.train import checkpoint_config
-
-        cameras = list(dict.fromkeys(["wrist", *checkpoint_config(policy)[1].cameras]))
+def _specs(out: Path, policy: str | None, cameras: tuple[str, ...], height: int, width: int) -> list[NodeSpec]:
+    cameras = list(dict.fromkeys(["wrist", *cameras]))  # the wrist's image shows the cameras work
     specs = [NodeSpec("sim_node", "sim_node", {"task": "usb_plug", "auto_reset": True}),
              NodeSpec("camera_node", "camera_node", {"cameras": cameras, "height": height, "width": width}),
              NodeSpec("gelsight_node", "gelsight_node", {}),
@@ -370,13 +366,14 @@ def read_bad_input(log: str) -> dict:
             "by_kind": totals, "tracebacks": log.count("Traceback (most recent call last)")}
 
 
-def bench_fuzz_nodes(messages: int = 200, seed: int = 0, policy: str | None = None, height: int = 48,
-                     width: int = 64, pause_s: float = 0.002, out: str | None = None,
+def bench_fuzz_nodes(messages: int = 200, seed: int = 0, policy: str | None = None, cameras: tuple[str, ...] = CAMERAS,
+                     height: int = 48, width: int = 64, pause_s: float = 0.002, out: str | None = None,
                      only: list[str] | None = None) -> dict:
-    """The run described above; ``only``: fuzz just these of the subscribed topics."""
+    """The run described above. ``cameras``: those camera_node renders (the policy's, with one);
+    ``only``: fuzz just these of the subscribed topics."""
     root = Path(out or tempfile.mkdtemp(prefix="vital_fuzz_nodes_"))
     root.mkdir(parents=True, exist_ok=True)
-    specs = _specs(root, policy, height, width)
+    specs = _specs(root, policy, cameras, height, width)
     names = {spec.name for spec in specs}
     procs, logs = {}, {}
     feeder = _Feeder()

@@ -53,10 +53,15 @@ def _cmd_bench_soak(args: argparse.Namespace) -> int:
 def _cmd_bench_fuzz_nodes(args: argparse.Namespace) -> int:
     if importlib.util.find_spec("hypothesis") is None:  # the test extra's: one line rather than a traceback
         raise SystemExit("vital bench fuzz-nodes: needs hypothesis (the test extra: pip install -e '.[test]')")
-    from .bench_fuzz_nodes import bench_fuzz_nodes
+    from .bench_fuzz_nodes import CAMERAS, bench_fuzz_nodes
 
-    report = bench_fuzz_nodes(messages=args.messages, seed=args.seed, policy=args.policy, height=args.height,
-                              width=args.width, out=args.out, only=args.topics)
+    cameras = CAMERAS
+    if args.policy:  # render what the policy reads
+        from vital.training.train import checkpoint_config
+
+        cameras = checkpoint_config(args.policy)[1].cameras
+    report = bench_fuzz_nodes(messages=args.messages, seed=args.seed, policy=args.policy, cameras=cameras,
+                              height=args.height, width=args.width, out=args.out, only=args.topics)
     print_json(report)
     stopped = [n for n, running in report["running_after"].items() if not running]
     silent = [n for n, s in report["output_again_within_s"].items() if s is None]

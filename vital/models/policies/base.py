@@ -350,7 +350,7 @@ class Policy(nn.Module):
                 encoder.load_state_dict(blob["vision_encoder"])
             if hasattr(self, "tactile_encoder"):
                 self.tactile_encoder.load_state_dict(blob["tactile_encoder"])
-            self.tactile_encoder.requires_grad_(not self.config.freeze_tactile)
+                self.tactile_encoder.requires_grad_(not self.config.freeze_tactile)
 
     def optim_groups(self) -> list[dict]:
         """Parameter groups: the ResNet backbones at lr_backbone, the rest at lr; frozen ones left out."""
