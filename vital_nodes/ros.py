@@ -5,7 +5,9 @@ from __future__ import annotations
 import faulthandler
 import functools
 import importlib
+import os
 import signal
+import sys
 import threading
 import time
 import traceback
@@ -69,6 +71,34 @@ def raw_publisher(node: Node, topic: str, depth: int | None = None):
     if depth is not None:
         profile.depth = depth
     return node.create_publisher(message_class(topics.topic_type(topic)), relative(topic), profile)
+
+
+class LabNode(Node):
+    """An rclpy Node whose teardown cannot hang the process.
+
+    Every node here releases what it holds (the lab, a recording, the mirror) in its own
+    ``destroy_node`` and then calls this one. rclpy's part, the DDS participant's deletion, has been
+    seen to block for good when several nodes stop at once (Fast DDS; stacks in docs/reliability.md):
+    with nothing of ours left to lose, the process then ends itself ``TEARDOWN_S`` later, with
+    every thread's stack in its log, rather than wait for a SIGKILL.
+    """
+
+    TEARDOWN_S = 5.0
+
+    def destroy_node(self) -> None:
+        def end_if_stuck() -> None:
+            if not finished.wait(self.TEARDOWN_S):
+                print(f"[{self.get_name()}] rclpy's teardown is stuck after {self.TEARDOWN_S} s (the node's own "
+                      "resources are released); exiting. Stacks:", file=sys.stderr, flush=True)
+                faulthandler.dump_traceback(all_threads=True)
+                os._exit(0)
+        finished = threading.Event()
+        _TEARDOWNS.append(finished)
+        threading.Thread(target=end_if_stuck, daemon=True).start()
+        super().destroy_node()
+
+
+_TEARDOWNS: list[threading.Event] = []  # set when run() has shut rclpy down: the watchdogs stand down
 
 
 class BadInput:
@@ -195,4 +225,6 @@ def run(node_class, args=None) -> int:
                 node.get_logger().warning(f"bad messages ignored: {node._bad_input.summary()}")
             node.destroy_node()  # nodes that hold resources release them in destroy_node
         rclpy.try_shutdown()
+        for finished in _TEARDOWNS:
+            finished.set()
     return 0
