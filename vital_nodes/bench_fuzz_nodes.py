@@ -38,6 +38,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import seed as hypothesis_seed
+from hypothesis import strategies as st
 
 from vital.io import messages as msg
 from vital.io import topics as t
@@ -55,13 +58,7 @@ _INT_RANGES = {"int8": 8, "int16": 16, "int32": 32, "int64": 64, "uint8": -8, "u
 
 # --- strategies: what a message of each type can be made into ------------------------------------
 
-def _st():
-    from hypothesis import strategies as st
-    return st
-
-
 def _base_value(typename: str):
-    st = _st()
     if typename in ("float32", "float64"):
         return st.one_of(st.floats(width=32 if typename == "float32" else 64),
                          st.sampled_from([0.0, -0.0, float("nan"), float("inf"), -float("inf"), 1e308, -1e308]))
@@ -77,7 +74,6 @@ def _base_value(typename: str):
 
 
 def _numpy_sequence(typename: str, length):
-    st = _st()
     dtype = np.dtype({"float32": np.float32, "float64": np.float64, "byte": np.uint8, "char": np.uint8}.get(
         typename, typename if typename != "bool" else np.bool_))
     return st.lists(_base_value(typename), min_size=length[0], max_size=length[1]).map(
@@ -86,7 +82,6 @@ def _numpy_sequence(typename: str, length):
 
 def _field_value(nodetype, detail, depth: int = 0):
     """A strategy for any value of a field of rosbags' field definition (nodetype, detail)."""
-    st = _st()
     kind = int(nodetype)
     if kind == 1:  # BASE: (typename, string bound)
         return _base_value(detail[0])
@@ -102,7 +97,6 @@ def _field_value(nodetype, detail, depth: int = 0):
 
 
 def _message_value(msgtype: str, depth: int = 0):
-    st = _st()
     cls = msg.TYPESTORE.types[msgtype]
     fields = msg.TYPESTORE.fielddefs[msgtype][1]
     if depth > 3:
@@ -137,7 +131,6 @@ def _fields(msgtype: str):
 
 def _mutant(sample, msgtype: str):
     """A strategy: ``sample`` (a message) with one field somewhere in it replaced by a drawn value."""
-    st = _st()
 
     @st.composite
     def draw(draw_):
@@ -156,7 +149,6 @@ def _mutant(sample, msgtype: str):
 
 def _special(holder_type: str, name: str, nodetype, detail, current):
     """Values for one field: any of its type, and for images ones that fit badly."""
-    st = _st()
     any_value = _field_value(nodetype, detail)
     if holder_type == "sensor_msgs/msg/CompressedImage" and name == "data":
         return st.one_of(any_value, st.builds(_jpeg_of_size, st.integers(1, 96), st.integers(1, 96),
@@ -186,7 +178,6 @@ def _copy(message):
 
 def _json_leaf_mutant(text: str):
     """A strategy: the JSON ``text`` with one leaf (or container) replaced by another JSON value."""
-    st = _st()
     value = json.loads(text)
     paths = []
 
@@ -221,7 +212,6 @@ def _json_leaf_mutant(text: str):
 
 def message_strategy(topic: str, sample: bytes | None):
     """A strategy of (generator, CDR bytes) for ``topic``; ``sample`` is a real message's bytes."""
-    st = _st()
     msgtype = t.topic_type(topic)
     if sample is None:
         sample = msg.serialize(_default(msgtype))
@@ -328,9 +318,6 @@ class _Feeder:
 
 
 def _fuzz_topic(feeder: _Feeder, topic: str, messages: int, seed: int, pause_s: float) -> Counter:
-    from hypothesis import HealthCheck, Phase, given, settings
-    from hypothesis import seed as hypothesis_seed
-
     sent: Counter = Counter()
 
     @hypothesis_seed(seed)
