@@ -84,37 +84,6 @@ def test_a_node_told_to_stop_while_it_imports_exits_0_without_a_traceback():
     assert proc.returncode == 0 and "Traceback" not in out and "KeyboardInterrupt" not in out, out
 
 
-def test_a_node_whose_rclpy_teardown_hangs_ends_itself_once_its_own_resources_are_released(tmp_path):
-    """rclpy's deletion of the DDS participant has hung sim_node for good after SIGINT (seen in make
-    test, stack in docs/reliability.md); LabNode then ends the process, with its stacks, after
-    TEARDOWN_S. Here rclpy's teardown is made to hang for good."""
-    script = tmp_path / "stuck.py"
-    script.write_text("""
-import threading
-import rclpy.node
-from vital_nodes import ros
-
-rclpy.node.Node.destroy_node = lambda self: threading.Event().wait()  # a teardown that never returns
-
-class Released(ros.LabNode):
-    def __init__(self):
-        super().__init__("stuck_teardown")
-        self.create_timer(0.2, lambda: ros.STOP.set())  # stop at once, as SIGINT would
-
-    def destroy_node(self):
-        print("own resources released", flush=True)
-        super().destroy_node()
-
-raise SystemExit(ros.run(Released))
-""")
-    started = time.monotonic()
-    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=60)
-    assert done.returncode == 0, done.stderr
-    assert "own resources released" in done.stdout
-    assert "teardown is stuck" in done.stderr and "Thread" in done.stderr  # the stacks, for the next one
-    assert time.monotonic() - started < 40
-
-
 def test_recorded_bag_opens_with_both_readers(recorded):
     meta = yaml.safe_load((recorded / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert meta["version"] == 9 and meta["custom_data"]["task"] == "usb_plug"

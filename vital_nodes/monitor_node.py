@@ -12,14 +12,15 @@ import json
 import time
 from pathlib import Path
 
+from rclpy.node import Node
 
 from vital.io import messages as msg
 from vital.io import topics as t
 
-from .ros import LabNode, describe, raw_subscription, run
+from .ros import describe, raw_subscription, run
 
 
-class MonitorNode(LabNode):
+class MonitorNode(Node):
     def __init__(self) -> None:
         super().__init__("monitor_node")
         self.declare_parameter("topics", [t.JOINT_STATES], describe("topics to listen to"))

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from rclpy.node import Node
 from std_srvs.srv import SetBool, Trigger
 
 from sim_bridge import LabConfig
@@ -35,10 +36,10 @@ from vital.io import messages as msg
 from vital.io import topics as t
 from vital.training.train import load_policy
 
-from .ros import LabNode, bad_input, describe, now_ns, raw_publisher, raw_subscription, run
+from .ros import bad_input, describe, now_ns, raw_publisher, raw_subscription, run
 
 
-class PolicyNode(LabNode):
+class PolicyNode(Node):
     def __init__(self) -> None:
         super().__init__("policy_node")
         self.declare_parameter("policy", "", describe("`vital train` checkpoint to deploy (required)"))
@@ -168,8 +169,8 @@ class PolicyNode(LabNode):
             self._reset_policy()
         try:
             obs = self._observation()
-        except msg.BadMessage as error:  # an undecodable frame, say: hold this tick, act on the next frame
-            bad_input(self).record(error.topic or "observation", error)
+        except ValueError as error:  # an undecodable frame (BadMessage), say: hold this tick, act on the next
+            bad_input(self).record(getattr(error, "topic", None) or "observation", error)
             self._publish(self._observation_state())
             return
         action = np.asarray(self.policy.select_action(obs), dtype=float)

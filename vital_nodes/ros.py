@@ -5,9 +5,7 @@ from __future__ import annotations
 import faulthandler
 import functools
 import importlib
-import os
 import signal
-import sys
 import threading
 import time
 import traceback
@@ -71,40 +69,6 @@ def raw_publisher(node: Node, topic: str, depth: int | None = None):
     if depth is not None:
         profile.depth = depth
     return node.create_publisher(message_class(topics.topic_type(topic)), relative(topic), profile)
-
-
-class LabNode(Node):
-    """An rclpy Node whose teardown cannot hang the process.
-
-    Every node here releases what it holds (the lab, a recording, the mirror) in its own
-    ``destroy_node`` and then calls this one. rclpy's part, the DDS participant's deletion, has been
-    seen to block for good when several nodes stop at once (Fast DDS; stacks in docs/reliability.md):
-    with nothing of ours left to lose, the process then ends itself ``TEARDOWN_S`` later, with
-    every thread's stack in its log, rather than wait for a SIGKILL. Only in a node's own process
-    (`run` sets ``exit_if_teardown_sticks``): a node made inside another program is left to it.
-    """
-
-    TEARDOWN_S = 3.0  # within the 5 s `vital bringup` gives a node after SIGINT
-    exit_if_teardown_sticks = False
-
-    def destroy_node(self) -> None:
-        if not self.exit_if_teardown_sticks:
-            super().destroy_node()
-            return
-
-        def end_if_stuck() -> None:
-            if not finished.wait(self.TEARDOWN_S):
-                print(f"[{self.get_name()}] rclpy's teardown is stuck after {self.TEARDOWN_S} s (the node's own "
-                      "resources are released); exiting. Stacks:", file=sys.stderr, flush=True)
-                faulthandler.dump_traceback(all_threads=True)
-                os._exit(0)
-        finished = threading.Event()
-        _TEARDOWNS.append(finished)
-        threading.Thread(target=end_if_stuck, daemon=True).start()
-        super().destroy_node()
-
-
-_TEARDOWNS: list[threading.Event] = []  # set when run() has shut rclpy down: the watchdogs stand down
 
 
 class BadInput:
@@ -229,9 +193,6 @@ def run(node_class, args=None) -> int:
         if node is not None:
             if getattr(node, "_bad_input", None) is not None and node._bad_input.counts:
                 node.get_logger().warning(f"bad messages ignored: {node._bad_input.summary()}")
-            node.exit_if_teardown_sticks = isinstance(node, LabNode)  # this process is the node's
             node.destroy_node()  # nodes that hold resources release them in destroy_node
         rclpy.try_shutdown()
-        for finished in _TEARDOWNS:
-            finished.set()
     return 0

@@ -14,18 +14,19 @@ import sys
 import termios
 import tty
 
+from rclpy.node import Node
 
 from vital.io import lab_messages as lm
 from vital.io import messages as msg
 from vital_nodes import teleop
 from vital.io import topics as t
 
-from .ros import LabNode, describe, now_ns, raw_publisher, raw_subscription, run
+from .ros import describe, now_ns, raw_publisher, raw_subscription, run
 
 OPERATORS = ("scripted", "keyboard", "vr")
 
 
-class TeleopNode(LabNode):
+class TeleopNode(Node):
     def __init__(self) -> None:
         super().__init__("teleop_node")
         self.declare_parameter("operator", "scripted", describe(f"{', '.join(OPERATORS)}"))
