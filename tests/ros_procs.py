@@ -1,6 +1,7 @@
 """Helpers of the ROS graph tests: nodes as real processes, a monitor process, waiting on a condition,
 the checks of a teleoperated episode."""
 
+import os
 import signal
 import subprocess
 import sys
@@ -115,6 +116,24 @@ def _communicate(proc: subprocess.Popen, timeout: float) -> str:
         proc.kill()
         log = proc.communicate()[0]
         raise AssertionError(f"{' '.join(proc.args)} did not exit within {timeout} s of SIGINT:\n{log}") from None
+
+
+def communicate_group(proc: subprocess.Popen, timeout: float) -> str:
+    """The output of a process that leads its own process group (``start_new_session``) once it
+    exits; if it does not within ``timeout``, the group's processes still alive (command and state)
+    and every thread's stack of each (faulthandler on SIGUSR1: nodes and `vital bringup` register
+    it) in the assertion that fails the test."""
+    try:
+        return proc.communicate(timeout=timeout)[0]
+    except subprocess.TimeoutExpired:
+        alive = subprocess.run(["ps", "-o", "pid,stat,etime,args", "-g", str(proc.pid)],
+                               capture_output=True, text=True).stdout
+        os.killpg(proc.pid, signal.SIGUSR1)
+        time.sleep(2.0)
+        os.killpg(proc.pid, signal.SIGKILL)
+        log = proc.communicate()[0]
+        raise AssertionError(f"{' '.join(proc.args)} did not exit within {timeout} s of its signal; still "
+                             f"running:\n{alive}\n{log[-20000:]}") from None
 
 
 def stop(*procs, timeout=15) -> list[str]:

@@ -23,7 +23,8 @@ from vital.io import messages as msg
 from vital.io import topics as t
 from vital_nodes.bringup import BringupConfig, Graph
 
-from ros_procs import assert_teleoperated_episode, call, monitor, node, start, stop, wait_for, wait_matched
+from ros_procs import (assert_teleoperated_episode, call, communicate_group, monitor, node, start, stop, wait_for,
+                        wait_matched)
 
 H, W = 24, 32  # small camera images keep the graph light on two cores
 
@@ -58,7 +59,7 @@ def test_vital_bringup_stops_every_node_and_closes_the_recording(tmp_path, how):
         os.killpg(bringup.pid, signal.SIGINT)
     else:
         bringup.send_signal(signal.SIGTERM)
-    log = bringup.communicate(timeout=60)[0]
+    log = communicate_group(bringup, timeout=60)
     assert bringup.returncode == 0, log
     survivors = subprocess.run(["pgrep", "-g", str(bringup.pid)], capture_output=True, text=True).stdout.split()
     assert survivors == [], log  # no node outlived bringup
@@ -82,6 +83,59 @@ def test_a_node_told_to_stop_while_it_imports_exits_0_without_a_traceback():
     proc.send_signal(signal.SIGINT)
     out = proc.communicate(timeout=60)[0]
     assert proc.returncode == 0 and "Traceback" not in out and "KeyboardInterrupt" not in out, out
+
+
+def test_a_node_whose_rclpy_teardown_hangs_ends_itself_once_its_own_resources_are_released(tmp_path):
+    """rclpy's deletion of the DDS participant has hung sim_node for good after SIGINT (seen in make
+    test, stack in docs/reliability.md); LabNode then ends the process, exit 1 with its stacks,
+    TEARDOWN_S later. Here rclpy's teardown is made to hang for good."""
+    script = tmp_path / "stuck.py"
+    script.write_text("""
+import threading
+import rclpy.node
+from vital_nodes import ros
+
+rclpy.node.Node.destroy_node = lambda self: threading.Event().wait()  # a teardown that never returns
+
+class Released(ros.LabNode):
+    def __init__(self):
+        super().__init__("stuck_teardown")
+        self.create_timer(0.2, lambda: ros.STOP.set())  # stop at once, as SIGINT would
+
+    def destroy_node(self):
+        print("own resources released", flush=True)
+        super().destroy_node()
+
+raise SystemExit(ros.run(Released))
+""")
+    started = time.monotonic()
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 1, done.stderr
+    assert "own resources released" in done.stdout
+    assert "Timeout (0:00:03)!" in done.stderr and "destroy_node" in done.stderr  # the stacks, for the next one
+    assert time.monotonic() - started < 40
+
+
+def test_a_node_whose_teardown_does_not_hang_exits_0_after_the_watchdog_would_have_fired(tmp_path):
+    """The teardown watchdog stands down once rclpy has shut down: a node that lingers after run()
+    returns (atexit work, say) is not ended by it."""
+    script = tmp_path / "lingers.py"
+    script.write_text("""
+import time
+from vital_nodes import ros
+
+class Quick(ros.LabNode):
+    def __init__(self):
+        super().__init__("quick_teardown")
+        self.create_timer(0.2, lambda: ros.STOP.set())
+
+code = ros.run(Quick)
+time.sleep(ros.LabNode.TEARDOWN_S + 1.0)
+print("still here", flush=True)
+raise SystemExit(code)
+""")
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0 and "still here" in done.stdout and "Timeout" not in done.stderr, done.stderr
 
 
 def test_recorded_bag_opens_with_both_readers(recorded):

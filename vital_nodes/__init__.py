@@ -1,8 +1,10 @@
 """vital_nodes: rclpy nodes, thin adapters over sim_bridge and vital. The only package that imports rclpy."""
 
+import os
 import signal
 import sys
 import threading
+from pathlib import Path
 
 #: set by SIGINT / SIGTERM to a node process; `vital_nodes.ros.run` stops on it
 STOP = threading.Event()
@@ -25,5 +27,11 @@ _argv = getattr(sys, "orig_argv", [])
 if "-m" in _argv[:-1] and _argv[_argv.index("-m") + 1] in {f"vital_nodes.{name}" for name in NODE_MODULES}:
     for _signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(_signum, request_stop)
+
+# Fast DDS reads its XML profiles when the first participant is made (rclpy.init), so this runs
+# before any node, benchmark or test does: our writers' heartbeat (vital_nodes/fastdds_profile.xml).
+# A profiles file the user names, or one in the working directory as Fast DDS looks for, is kept.
+if "FASTRTPS_DEFAULT_PROFILES_FILE" not in os.environ and not Path("DEFAULT_FASTRTPS_PROFILES.xml").exists():
+    os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(Path(__file__).with_name("fastdds_profile.xml"))
 
 import vital  # noqa: E402,F401  (sets torch's thread wait policy before a node imports torch)

@@ -48,7 +48,6 @@ from vital.io import topics as t
 from .bringup import NodeSpec
 from .ros import SpunNode, raw_publisher, raw_subscription
 
-GENERATORS = ("garbage", "cut", "flipped", "mutant", "json")
 JSON_TOPICS = (t.GROUND_TRUTH, t.RECORDER_STATUS)
 CAMERAS = ("wrist", "front")
 _CDR_HEADER = b"\x00\x01\x00\x00"

@@ -62,8 +62,6 @@ def _cycle(probe, name: str, params: dict, hang_s: float, rng: random.Random, in
     exit_s = time.monotonic() - sent
     if proc.returncode != 0:
         return {"outcome": f"exit {proc.returncode}", **timing, "exit_s": exit_s, "log": log[-2000:]}
-    if "rclpy's teardown is stuck" in log:  # vital_nodes.ros.LabNode ended it: a hang of rclpy's, contained
-        return {"outcome": "teardown stuck, ended by its watchdog", **timing, "exit_s": exit_s, "log": log[-6000:]}
     return {"outcome": "clean", **timing, "exit_s": exit_s}
 
 

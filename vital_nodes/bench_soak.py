@@ -4,10 +4,14 @@
 the sim starts the next seed when an episode ends) run for ``minutes``; this process counts what
 arrives on every sensor topic. Reported:
 
-- rate_hz_min: per topic, the lowest rate of any whole 10 s window after the first episode started
-  (what arrived here, so a drop anywhere upstream shows);
+- rate_hz_min: per topic, the lowest rate of any whole 10 s window after the first episode started,
+  counted by arrival here (what `ros2 topic hz` would show: a drop anywhere upstream, or this
+  process being late, shows); rate_hz_min_by_stamp: the same windows counted by the messages'
+  header stamps (how many were published for each 10 s of the sim's time and reached here at all:
+  delivery jitter does not show, a message lost or never made does);
 - rss_mb / open_fds: every node's resident memory and open file descriptors when the first
-  episode is saved and at the end (/proc), and the growth between;
+  episode is saved and at the end (/proc), and the growth between; rss_mb_by_minute: every node's
+  resident memory each minute from then on (a leak grows steadily; allocator growth levels off);
 - episodes: recorded, each checked with both independent readers (rosbags and mcap: every message
   read back); damaged: those that were not;
 - lost: what the recorder reports its DDS readers never got (publisher sequence numbers) and what
@@ -17,6 +21,7 @@ arrives on every sensor topic. Reported:
 from __future__ import annotations
 
 import os
+import struct
 import tempfile
 import time
 from pathlib import Path
@@ -30,24 +35,44 @@ from .ros import SpunNode, raw_subscription
 WINDOW_S = 10.0
 
 
+def _stamp_s(data: bytes) -> float:
+    """The header stamp of a serialized message that starts with a std_msgs/Header (every sensor
+    topic: Image, CameraInfo, CompressedImage, JointState, PoseStamped), in seconds."""
+    little = data[1] == 1  # the CDR encapsulation: 0x0001 little-endian, 0x0000 big-endian
+    sec, nanosec = struct.unpack_from("<iI" if little else ">iI", data, 4)
+    return sec + nanosec * 1e-9
+
+
 class _RateWatch:
-    """Messages a topic, counted per ``WINDOW_S`` window of arrival time, from a node on its own thread."""
+    """Messages on each topic, counted per ``WINDOW_S`` window of arrival (wall) time and of header
+    stamp, from a node on its own thread."""
 
     def __init__(self, topics) -> None:
         self.spun = SpunNode("bench_soak")
-        self.counts: dict[str, dict[int, int]] = {topic: {} for topic in topics}
-        for topic in topics:  # before the first message can arrive: the executor spins already
-            raw_subscription(self.spun.node, topic, lambda _, topic=topic: self._count(topic))
+        self.arrived: dict[str, dict[int, int]] = {topic: {} for topic in topics}
+        self.stamped: dict[str, dict[int, int]] = {topic: {} for topic in topics}
+        for topic in topics:
+            raw_subscription(self.spun.node, topic, lambda data, topic=topic: self._count(topic, data))
 
-    def _count(self, topic: str) -> None:
-        window = int(time.monotonic() // WINDOW_S)
-        self.counts[topic][window] = self.counts[topic].get(window, 0) + 1
+    def _count(self, topic: str, data: bytes) -> None:
+        for counts, seconds in ((self.arrived[topic], time.time()), (self.stamped[topic], _stamp_s(data))):
+            window = int(seconds // WINDOW_S)
+            counts[window] = counts.get(window, 0) + 1
 
-    def min_rates(self, start: float, end: float) -> dict[str, float]:
-        """Per topic, the lowest rate of the whole windows between two monotonic times."""
+    @staticmethod
+    def _min_rates(counts_by_topic: dict, start: float, end: float) -> dict[str, float]:
         windows = range(int(start // WINDOW_S) + 1, int(end // WINDOW_S))
         return {topic: round(min((counts.get(w, 0) for w in windows), default=0) / WINDOW_S, 2)
-                for topic, counts in self.counts.items()}
+                for topic, counts in counts_by_topic.items()}
+
+    def min_rates(self, start: float, end: float) -> dict[str, float]:
+        """Per topic, the lowest arrival rate of the whole windows between two wall times."""
+        return self._min_rates(self.arrived, start, end)
+
+    def min_rates_by_stamp(self, start: float, end: float) -> dict[str, float]:
+        """Per topic, the lowest rate by header stamp of the whole windows between two wall times
+        (the real-time sim stamps with wall time)."""
+        return self._min_rates(self.stamped, start, end)
 
     def close(self) -> None:
         self.spun.close()
@@ -87,14 +112,20 @@ def bench_soak(minutes: float = 30.0, task: str = "usb_plug", height: int = 240,
     try:
         with Graph(cfg) as graph:
             _wait(lambda: list((root / "bags").glob(f"{task}/episode_*/*.mcap")), 180, "the first episode", graph)
-            start = time.monotonic()
+            start = time.time()
             _wait(lambda: bags.scan(root / "bags" / task)["finished"], 600, "the first episode to be saved", graph)
             first = {name: _proc_stats(p.pid) for name, p in graph.processes.items()}
-            while time.monotonic() - start < minutes * 60:
+            by_minute = {name: [] for name in graph.processes}
+            sampled = time.monotonic()
+            while time.time() - start < minutes * 60:
                 if graph.failed():
                     raise RuntimeError(f"bench soak: {'; '.join(graph.failed())}")
                 time.sleep(1.0)
-            end = time.monotonic()
+                if time.monotonic() - sampled >= 60.0:
+                    sampled += 60.0
+                    for name, p in graph.processes.items():
+                        by_minute[name].append(round(_proc_stats(p.pid)[0], 1))
+            end = time.time()
             last = {name: _proc_stats(p.pid) for name, p in graph.processes.items()}
         killed = graph.killed
     finally:
@@ -106,12 +137,14 @@ def bench_soak(minutes: float = 30.0, task: str = "usb_plug", height: int = 240,
         facts = bags.read_metadata(path)["custom_data"]
         lost += int(facts.get("lost_total", 0))
         overflowed += int(facts.get("overflowed_total", 0))
-    rates = watch.min_rates(start, end)
+    rates, stamped = watch.min_rates(start, end), watch.min_rates_by_stamp(start, end)
     return {
         "minutes": round((end - start) / 60, 2), "task": task, "image": f"{height}x{width}",
         "rate_hz_min": rates, "rate_hz_min_of_all": min(rates.values()),
+        "rate_hz_min_by_stamp": stamped, "rate_hz_min_by_stamp_of_all": min(stamped.values()),
         "rss_mb": {name: {"first_episode": round(first[name][0], 1), "end": round(last[name][0], 1),
                           "growth_pct": round(100 * (last[name][0] / first[name][0] - 1), 2)} for name in first},
+        "rss_mb_by_minute": by_minute,
         "open_fds": {name: {"first_episode": first[name][1], "end": last[name][1]} for name in first},
         "episodes": len(scan["finished"]), "unfinished": [str(p) for p in scan["unfinished"]],
         "damaged": damaged, "lost": lost, "overflowed": overflowed, "killed_at_stop": killed,

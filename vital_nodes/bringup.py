@@ -9,6 +9,7 @@ same graph from the same ``node_specs``.
 
 from __future__ import annotations
 
+import faulthandler
 import signal
 import subprocess
 import sys
@@ -160,6 +161,7 @@ def bringup(cfg: BringupConfig) -> int:
     """Run the graph until Ctrl-C / SIGTERM, a node fails, or cfg.episodes episodes are recorded;
     then stop every node (5 s each to exit cleanly). Non-zero if a node failed or had to be killed."""
     signal.signal(signal.SIGTERM, _interrupt)
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1` prints where it is stuck, as a node does
     already = finished_episodes(cfg.out, cfg.task) if cfg.record else 0
     status = 0
     try:

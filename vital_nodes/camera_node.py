@@ -7,7 +7,6 @@ process can serve all six cameras or one each (several processes share the CPU b
 
 from __future__ import annotations
 
-from rclpy.node import Node
 
 from sim_bridge import LabConfig
 from sim_bridge.cameras import CAMERA_NAMES, intrinsics
@@ -15,10 +14,10 @@ from vital.io import lab_messages as lm
 from vital.io import topics as t
 from sim_bridge.mirror import MirrorLab
 
-from .ros import describe, raw_publisher, raw_subscription, run
+from .ros import LabNode, describe, raw_publisher, raw_subscription, run
 
 
-class CameraNode(Node):
+class CameraNode(LabNode):
     def __init__(self) -> None:
         super().__init__("camera_node")
         self.declare_parameter("cameras", list(CAMERA_NAMES), describe(

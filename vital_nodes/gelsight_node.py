@@ -7,7 +7,6 @@ once per sim step (10 Hz), stamped with the step's time.
 
 from __future__ import annotations
 
-from rclpy.node import Node
 
 from sim_bridge import LabConfig
 from sim_bridge.gelsight import lab_preview
@@ -15,10 +14,10 @@ from vital.io import lab_messages as lm
 from vital.io import topics as t
 from sim_bridge.mirror import MirrorLab
 
-from .ros import describe, raw_publisher, raw_subscription, run
+from .ros import LabNode, describe, raw_publisher, raw_subscription, run
 
 
-class GelSightNode(Node):
+class GelSightNode(LabNode):
     def __init__(self) -> None:
         super().__init__("gelsight_node")
         self.declare_parameter("publish_preview", True, describe("also publish the rgb8 LAB preview of the strain map"))

@@ -12,15 +12,14 @@ import json
 import time
 from pathlib import Path
 
-from rclpy.node import Node
 
 from vital.io import messages as msg
 from vital.io import topics as t
 
-from .ros import describe, raw_subscription, run
+from .ros import LabNode, describe, raw_subscription, run
 
 
-class MonitorNode(Node):
+class MonitorNode(LabNode):
     def __init__(self) -> None:
         super().__init__("monitor_node")
         self.declare_parameter("topics", [t.JOINT_STATES], describe("topics to listen to"))

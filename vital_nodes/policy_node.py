@@ -26,7 +26,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from rclpy.node import Node
 from std_srvs.srv import SetBool, Trigger
 
 from sim_bridge import LabConfig
@@ -36,10 +35,10 @@ from vital.io import messages as msg
 from vital.io import topics as t
 from vital.training.train import load_policy
 
-from .ros import bad_input, describe, now_ns, raw_publisher, raw_subscription, run
+from .ros import LabNode, bad_input, describe, now_ns, raw_publisher, raw_subscription, run
 
 
-class PolicyNode(Node):
+class PolicyNode(LabNode):
     def __init__(self) -> None:
         super().__init__("policy_node")
         self.declare_parameter("policy", "", describe("`vital train` checkpoint to deploy (required)"))

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from vital.io import bags, recording
@@ -32,12 +31,12 @@ from vital.io import lab_messages as lm
 from vital.io import messages as msg
 from vital.io import topics as t
 
-from .ros import describe, now_ns, raw_publisher, raw_subscription, relative, run
+from .ros import LabNode, describe, now_ns, raw_publisher, raw_subscription, relative, run
 
 RECORDER_DEPTH = 100  # per recorded topic: 10 s at the sim's rate, however long the executor is busy
 
 
-class RecorderNode(Node):
+class RecorderNode(LabNode):
     def __init__(self) -> None:
         super().__init__("recorder_node")
         self.declare_parameter("out", "bags", describe("bag root: episodes go to <out>/<task>/episode_NNNN"))

@@ -15,7 +15,6 @@ from pathlib import Path
 
 import rclpy
 from rclpy.duration import Duration
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from std_srvs.srv import Trigger
@@ -24,13 +23,13 @@ from vital.io import bags
 from vital.io import messages as msg
 from vital.io import topics as t
 
-from .ros import describe, raw_publisher, relative, run
+from .ros import LabNode, describe, raw_publisher, relative, run
 
 REPLAY_DEPTH = 200
 MODES = {"topics": None, "goals": (t.GOAL_POSE, t.GOAL_WIDTH)}
 
 
-class ReplayNode(Node):
+class ReplayNode(LabNode):
     def __init__(self) -> None:
         super().__init__("replay_node")
         self.declare_parameter("bag", "", describe("episode bag folder to play"))

@@ -20,8 +20,8 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from vital.io import topics
-from vital_nodes import STOP, request_stop
 from vital.io.messages import BadMessage
+from vital_nodes import STOP, request_stop
 
 _RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
 _DURABILITY = {"volatile": DurabilityPolicy.VOLATILE, "transient_local": DurabilityPolicy.TRANSIENT_LOCAL}
@@ -69,6 +69,27 @@ def raw_publisher(node: Node, topic: str, depth: int | None = None):
     if depth is not None:
         profile.depth = depth
     return node.create_publisher(message_class(topics.topic_type(topic)), relative(topic), profile)
+
+
+class LabNode(Node):
+    """An rclpy Node whose teardown cannot hang its process.
+
+    Every node here releases what it holds (the lab, a recording, the mirror) in its own
+    ``destroy_node`` and then calls this one. rclpy's part, the DDS participant's deletion, has been
+    seen to block for good when several nodes stop at once (Fast DDS; stacks in docs/reliability.md).
+    In a node's own process (`run` arms it), with nothing of ours left to lose, faulthandler's timer
+    then ends the process ``TEARDOWN_S`` later with exit status 1 and every thread's stack on
+    stderr ("Timeout (0:00:03)!"), rather than leave it for a SIGKILL. Its timer is a C thread, not a
+    Python one: nothing of it is left for the interpreter to finalise.
+    """
+
+    TEARDOWN_S = 3.0  # within the 5 s `vital bringup` gives a node after SIGINT
+    end_if_teardown_sticks = False
+
+    def destroy_node(self) -> None:
+        if self.end_if_teardown_sticks:
+            faulthandler.dump_traceback_later(self.TEARDOWN_S, exit=True)  # cancelled by run()
+        super().destroy_node()
 
 
 class BadInput:
@@ -176,13 +197,12 @@ def run(node_class, args=None) -> int:
         signal.signal(signum, request_stop)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1` prints where a node is stuck
-    stop = STOP
     node = None
     try:
-        if stop.is_set():  # told to stop while it was starting: nothing to build
+        if STOP.is_set():  # told to stop while it was starting: nothing to build
             return 0
         node = node_class()
-        while not stop.is_set():
+        while not STOP.is_set():
             rclpy.spin_once(node, timeout_sec=0.1)
     except (ValueError, ParameterException) as error:  # bad parameters: one line, exit 2
         rclpy.logging.get_logger(node_class.__name__).fatal(str(error))
@@ -193,6 +213,8 @@ def run(node_class, args=None) -> int:
         if node is not None:
             if getattr(node, "_bad_input", None) is not None and node._bad_input.counts:
                 node.get_logger().warning(f"bad messages ignored: {node._bad_input.summary()}")
+            node.end_if_teardown_sticks = isinstance(node, LabNode)  # this process is the node's
             node.destroy_node()  # nodes that hold resources release them in destroy_node
         rclpy.try_shutdown()
+        faulthandler.cancel_dump_traceback_later()
     return 0

@@ -28,7 +28,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from sim_bridge import TASKS, Lab, LabConfig, RecordingEnd
@@ -37,7 +36,7 @@ from vital.io import lab_messages as lm
 from vital.io import messages as msg
 from vital.io import topics as t
 
-from .ros import describe, now_ns, raw_publisher, raw_subscription, relative, run
+from .ros import LabNode, describe, now_ns, raw_publisher, raw_subscription, relative, run
 
 STEP_NS = 100_000_000
 
@@ -67,7 +66,7 @@ class SimConfig:
             raise ValueError(f"sim_node: goal_timeout must be positive (seconds), got {self.goal_timeout}")
 
 
-class SimNode(Node):
+class SimNode(LabNode):
     def __init__(self) -> None:
         super().__init__("sim_node")
         self.declare_parameter("task", "usb_plug", describe(

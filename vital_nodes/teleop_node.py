@@ -14,19 +14,18 @@ import sys
 import termios
 import tty
 
-from rclpy.node import Node
 
 from vital.io import lab_messages as lm
 from vital.io import messages as msg
 from vital_nodes import teleop
 from vital.io import topics as t
 
-from .ros import describe, now_ns, raw_publisher, raw_subscription, run
+from .ros import LabNode, describe, now_ns, raw_publisher, raw_subscription, run
 
 OPERATORS = ("scripted", "keyboard", "vr")
 
 
-class TeleopNode(Node):
+class TeleopNode(LabNode):
     def __init__(self) -> None:
         super().__init__("teleop_node")
         self.declare_parameter("operator", "scripted", describe(f"{', '.join(OPERATORS)}"))
@@ -87,13 +86,13 @@ class TeleopNode(Node):
         try:
             state = json.loads(text)["state"]
         except (ValueError, KeyError, TypeError, RecursionError):
-            raise msg.BadMessage("not a recorder status (JSON with a state)", repr(text[:60])) from None
+            state = None
         if not isinstance(state, str):
             raise msg.BadMessage("not a recorder status (JSON with a state)", repr(text[:60]))
         self.source.recording = state
 
     def _on_ee_pose(self, data: bytes) -> None:
-        self.ee = msg.finite(msg.pose_position(msg.deserialize(data, t.TYPES[t.EE_POSE])), "EE position")
+        self.ee = lm.ee_position(msg.deserialize(data, t.TYPES[t.EE_POSE]))
 
     def _tick(self) -> None:
         if self.ee is None:

@@ -102,7 +102,7 @@ def _strain_map(message) -> np.ndarray:
     if strain.dtype != np.float32 or strain.shape[2] != 3 or min(strain.shape[:2]) < 2:
         raise msg.BadMessage("not a strain map", f"a 32FC3 image is one; got {message.encoding[:20]!r} "
                              f"{strain.shape[0]} x {strain.shape[1]}")
-    return msg.finite(strain, "strain map").astype(np.float32)
+    return msg.finite(strain, "strain map")
 
 
 def _checked(decode, messages: dict, topic: str):

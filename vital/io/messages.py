@@ -43,7 +43,7 @@ class BadMessage(ValueError):
 
     def __init__(self, kind: str, detail: str = "", topic: str | None = None) -> None:
         super().__init__(f"{kind} ({detail})" if detail else kind)
-        self.kind, self.detail, self.topic = kind, detail, topic
+        self.kind, self.topic = kind, topic
 
 
 def deserialize(data: bytes, msgtype: str):
@@ -55,8 +55,11 @@ def deserialize(data: bytes, msgtype: str):
 
 
 def finite(values, what: str) -> np.ndarray:
-    """``values`` as a float array, or BadMessage "not finite" naming ``what``."""
-    array = np.asarray(values, dtype=np.float64)
+    """``values`` as a float array (float64 unless it is one already: no copy), or BadMessage "not
+    finite" naming ``what``."""
+    array = np.asarray(values)
+    if array.dtype.kind != "f":
+        array = array.astype(np.float64)
     if not np.all(np.isfinite(array)):
         raise BadMessage("not finite", f"{what}: {array.ravel()[:8].tolist()}")
     return array

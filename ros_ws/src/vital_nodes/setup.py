@@ -21,7 +21,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=[PACKAGE],
-    package_data={PACKAGE: ["webxr.html"]},  # the VR teleop page teleop_node serves
+    package_data={PACKAGE: ["webxr.html", "fastdds_profile.xml"]},  # the VR page teleop_node serves; the DDS profile
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
