@@ -43,7 +43,7 @@ RUN python3 -m venv --system-site-packages /opt/vital \
  && pip install -q --upgrade pip \
  && pip install -q --index-url https://download.pytorch.org/whl/cpu "torch==2.13.0" \
  && python -c "import tomllib; p = tomllib.load(open('pyproject.toml', 'rb'))['project']; \
-deps = p['dependencies'] + p['optional-dependencies']['learning'] + p['optional-dependencies']['test']; \
+deps = p['dependencies'] + sum((p['optional-dependencies'][x] for x in ('learning', 'interchange', 'test')), []); \
 print('\n'.join(d for d in deps if not d.startswith(('ros-jazzy-', 'colcon-'))))" > /tmp/requirements.txt \
  && pip install -q -c constraints/py312-jazzy.txt -r /tmp/requirements.txt
 

@@ -22,7 +22,7 @@ setup: system-deps $(STAMP) $(TF2_STAMP)
 $(STAMP): pyproject.toml constraints/py311.txt
 	@[ -x $(PY) ] || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -c constraints/py311.txt -e '.[learning,test,interfaces]'
+	$(PY) -m pip install -q -c constraints/py311.txt -e '.[learning,interchange,test,interfaces]'
 	@rm -f $(VENV)/.installed-* && touch $@
 
 # tf2_msgs (TFMessage) built from ros_ws into an environment ($(1)), beside the ROS wheels' own packages

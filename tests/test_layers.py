@@ -1,5 +1,5 @@
 """The packages' layers, read from the source: every import points down (vital_nodes -> vital ->
-sim_bridge, and inside vital io -> data -> models -> training -> eval -> bench -> cli), no module
+sim_bridge, and inside vital io -> data -> interchange -> models -> training -> eval -> bench -> cli), no module
 imports itself round a circle, none hides a project import inside a function but the command
 line's (which keeps `vital --help` from loading torch), and only vital_nodes imports rclpy."""
 
@@ -9,7 +9,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("sim_bridge", "vital", "vital_nodes")
 # lower first; a module may import its own layer and those before it
-LAYERS = ("sim_bridge", "vital.io", "vital.data", "vital.models", "vital.training", "vital.eval", "vital.bench",
+LAYERS = ("sim_bridge", "vital.io", "vital.data", "vital.interchange", "vital.models", "vital.training", "vital.eval", "vital.bench",
           "vital.cli", "vital_nodes")
 LAZY_ALLOWED = ("vital.cli", "vital_nodes.cli")  # commands import what they run when they run
 

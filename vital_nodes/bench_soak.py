@@ -8,7 +8,8 @@ arrives on every sensor topic. Reported:
   counted by arrival here (what `ros2 topic hz` would show: a drop anywhere upstream, or this
   process being late, shows); rate_hz_min_by_stamp: the same windows counted by the messages'
   header stamps (how many were published for each 10 s of the sim's time and reached here at all:
-  delivery jitter does not show, a message lost or never made does);
+  delivery jitter does not show, a message lost or never made does); slow_windows: when each
+  window under 9.5 Hz was, and which topics;
 - rss_mb / open_fds: every node's resident memory and open file descriptors when the first
   episode is saved and at the end (/proc), and the growth between; rss_mb_by_minute: every node's
   resident memory each minute from then on (a leak grows steadily; allocator growth levels off);
@@ -33,6 +34,7 @@ from .bringup import BringupConfig, Graph
 from .ros import SpunNode, raw_subscription
 
 WINDOW_S = 10.0
+TARGET_HZ = 9.5  # the issue's: every 10 s window of every topic at 9.5 Hz or more
 
 
 def _stamp_s(data: bytes) -> float:
@@ -64,6 +66,18 @@ class _RateWatch:
         windows = range(int(start // WINDOW_S) + 1, int(end // WINDOW_S))
         return {topic: round(min((counts.get(w, 0) for w in windows), default=0) / WINDOW_S, 2)
                 for topic, counts in counts_by_topic.items()}
+
+    def slow_windows(self, start: float, end: float, below_hz: float) -> list[dict]:
+        """The whole windows in which any topic arrived at under ``below_hz``: when (s after
+        ``start``) and each such topic's rate by arrival and by stamp, to tell the stack's dips
+        from this process's and to line them up with what else the machine did then."""
+        slow = []
+        for w in range(int(start // WINDOW_S) + 1, int(end // WINDOW_S)):
+            topics = {topic: [counts.get(w, 0) / WINDOW_S, self.stamped[topic].get(w, 0) / WINDOW_S]
+                      for topic, counts in self.arrived.items() if counts.get(w, 0) / WINDOW_S < below_hz}
+            if topics:
+                slow.append({"at_s": round(w * WINDOW_S - start), "hz_arrived_stamped": topics})
+        return slow
 
     def min_rates(self, start: float, end: float) -> dict[str, float]:
         """Per topic, the lowest arrival rate of the whole windows between two wall times."""
@@ -107,6 +121,8 @@ def _check_episode(path: Path) -> str | None:
 def bench_soak(minutes: float = 30.0, task: str = "usb_plug", height: int = 240, width: int = 320,
                out: str | None = None) -> dict:
     root = Path(out or tempfile.mkdtemp(prefix="vital_soak_"))
+    if (root / "bags").exists() and any((root / "bags").iterdir()):  # its counts are of the episodes it records
+        raise ValueError(f"bench soak: {root / 'bags'} holds bags already; give an empty or new --out")
     cfg = BringupConfig(task=task, record=True, out=str(root / "bags"), height=height, width=width)
     watch = _RateWatch(SENSOR_TOPICS)
     try:
@@ -142,6 +158,7 @@ def bench_soak(minutes: float = 30.0, task: str = "usb_plug", height: int = 240,
         "minutes": round((end - start) / 60, 2), "task": task, "image": f"{height}x{width}",
         "rate_hz_min": rates, "rate_hz_min_of_all": min(rates.values()),
         "rate_hz_min_by_stamp": stamped, "rate_hz_min_by_stamp_of_all": min(stamped.values()),
+        "slow_windows": watch.slow_windows(start, end, TARGET_HZ),
         "rss_mb": {name: {"first_episode": round(first[name][0], 1), "end": round(last[name][0], 1),
                           "growth_pct": round(100 * (last[name][0] / first[name][0] - 1), 2)} for name in first},
         "rss_mb_by_minute": by_minute,
