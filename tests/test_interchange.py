@@ -75,6 +75,42 @@ def test_the_export_is_a_valid_v3_dataset_that_independent_readers_read_back(exp
     assert np.allclose(stats["observation.state"]["min"], state.min(0)) and stats["observation.state"]["count"] == [len(state)]
 
 
+def test_huggingface_datasets_loads_the_data_as_lerobot_does_and_each_frame_sits_at_its_timestamp(exported, tmp_path):
+    """LeRobot reads the data parquet with `datasets.Dataset.from_parquet` and the features info.json
+    declares (`get_hf_features_from_features`), and a camera's frame i at from_timestamp + i / fps
+    of its MP4, within 1e-4 s: both, with Hugging Face's library and FFmpeg's own timestamps."""
+    import datasets
+    import pyarrow.parquet as pq
+
+    out, _ = exported
+    info = json.loads((out / "meta/info.json").read_text())
+    hf = {}
+    for name, feature in info["features"].items():
+        if feature["dtype"] == "video":
+            continue
+        shape = feature["shape"]
+        hf[name] = (datasets.Value(feature["dtype"]) if shape == [1] else
+                    datasets.Sequence(datasets.Value(feature["dtype"]), length=shape[0]) if len(shape) == 1 else
+                    datasets.Array3D(shape=tuple(shape), dtype=feature["dtype"]))
+    files = [str(f) for f in sorted((out / "data").glob("*/*.parquet"))]
+    loaded = datasets.Dataset.from_parquet(files, features=datasets.Features(hf), cache_dir=str(tmp_path / "hf"))
+    assert len(loaded) == info["total_frames"]
+    row = loaded.with_format("numpy")[info["total_frames"] - 1]
+    assert row["observation.tactile"].shape == (240, 320, 3) and row["observation.state"].shape == (4,)
+    last = pq.read_table(files[-1])
+    assert np.array_equal(row["observation.tactile"], fmt.array_from_column(last.column(TACTILE_KEY)[-1:],
+                                                                            info["features"][TACTILE_KEY])[0])
+    assert row["index"] == info["total_frames"] - 1
+
+    episodes = pq.read_table(out / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
+    key = camera_key("wrist")
+    stamps = video.frame_times(out / f"videos/{key}/chunk-000/file-000.mp4")
+    for e in episodes:
+        first = round(e[f"videos/{key}/from_timestamp"] * info["fps"])
+        wanted = e[f"videos/{key}/from_timestamp"] + np.arange(e["length"]) / info["fps"]
+        assert np.abs(stamps[first:first + e["length"]] - wanted).max() <= fmt.TIMESTAMP_TOLERANCE_S
+
+
 def test_bags_exported_and_imported_again_give_the_same_training_arrays(exported, small_bags, tmp_path):
     out, _ = exported
     report = import_lerobot(out, tmp_path / "bags", progress=False)

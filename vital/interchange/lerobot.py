@@ -363,8 +363,13 @@ def validate(root: Path, decode_videos: bool = True) -> list[str]:
             if decode_videos:
                 probed = video.probe(path)
                 frames = sum(e["length"] for e in in_file)
-                if probed["frames"] != frames:
-                    _problem(problems, where, f"{probed['frames']} frames, its episodes have {frames}")
+                times = video.frame_times(path)
+                if len(times) != frames:
+                    _problem(problems, where, f"{len(times)} frames, its episodes have {frames}")
+                elif np.abs(times - np.arange(frames) / fps).max() > TIMESTAMP_TOLERANCE_S:
+                    worst = int(np.abs(times - np.arange(frames) / fps).argmax())
+                    _problem(problems, where, f"frame {worst} at {times[worst]:.5f} s, not {worst / fps:.5f} s "
+                                              f"(LeRobot reads frame i of the file at i / fps)")
                 shape = features[key]["shape"]
                 if [probed["height"], probed["width"]] != list(shape[:2]):
                     _problem(problems, where, f"{probed['height']} x {probed['width']}, the feature says {shape[:2]}")

@@ -89,6 +89,15 @@ def probe(path: Path) -> dict:
             "frames": int(frames), "duration": float(meta.get("duration") or 0.0)}
 
 
+def frame_times(path: Path) -> np.ndarray:
+    """Each frame's presentation time (s) as FFmpeg's decoder gives it (the showinfo filter)."""
+    done = subprocess.run([ffmpeg(), "-hide_banner", "-i", str(path), "-vf", "showinfo", "-f", "null", "-"],
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        raise ValueError(f"{path}: ffmpeg could not decode it: {done.stderr.strip()[-400:]}")
+    return np.array([float(m) for m in re.findall(r"pts_time:\s*([0-9.]+)", done.stderr)])
+
+
 def decode(path: Path) -> Iterator[np.ndarray]:
     """Every frame of an MP4 as (H, W, 3) uint8 RGB, in order."""
     import imageio_ffmpeg
