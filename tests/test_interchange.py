@@ -130,6 +130,39 @@ def test_bags_exported_and_imported_again_give_the_same_training_arrays(exported
     assert max(errors) < IMAGE_TOLERANCE
 
 
+def test_a_dataset_with_a_camera_as_png_images_in_its_parquet_imports_too(exported, tmp_path):
+    """LeRobot's other camera storage: dtype "image", PNG bytes in the data parquet (as a dataset
+    recorded with use_videos=False has it), here the wrist camera of the export re-stored that way."""
+    import cv2
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    out, _ = exported
+    images = tmp_path / "images"
+    shutil.copytree(out, images, ignore=shutil.ignore_patterns("observation.images.wrist"))
+    info = json.loads((images / "meta/info.json").read_text())
+    key = camera_key("wrist")
+    info["features"][key] = {"dtype": "image", "shape": [48, 64, 3], "names": fmt.IMAGE_NAMES}
+    (images / "meta/info.json").write_text(json.dumps(info))
+    frames = list(video.decode(out / f"videos/{key}/chunk-000/file-000.mp4"))
+    first_video_frame = frames[0]
+    done = 0
+    for f in sorted((images / "data").glob("*/*.parquet")):
+        table = pq.read_table(f)
+        pngs = [{"bytes": cv2.imencode(".png", cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))[1].tobytes(),
+                 "path": f"frame-{i:06d}.png"} for i, frame in enumerate(frames[done:done + table.num_rows])]
+        done += table.num_rows
+        pq.write_table(table.append_column(key, pa.array(pngs)), f)
+    report = import_lerobot(images, tmp_path / "bags", progress=False)
+    assert report["cameras"][key] == "wrist" and report["not_imported"] == {}
+    prep = Preprocessing(cameras=("wrist", "front"), image_size=(48, 64), tactile_size=(240, 320))
+    episodes = load_episodes(tmp_path / "bags" / "usb_plug", prep, cache_dir=tmp_path / "cache")
+    assert len(episodes) == report["episodes"]
+    # the wrist's first frame: the video's, through a lossless PNG, then our JPEG
+    wrist = np.asarray(episodes[0].images[0, 0], float)
+    assert np.abs(wrist - first_video_frame.astype(float)).mean() < IMAGE_TOLERANCE
+
+
 def test_the_validator_names_each_violation(exported, tmp_path):
     out, _ = exported
     broken = tmp_path / "broken"

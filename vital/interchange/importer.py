@@ -30,7 +30,7 @@ from ..io import topics as t
 from ..io.files import writable_folder
 from . import lerobot as fmt
 from . import video
-from .export import ACTION_NAMES, FACT_COLUMNS, INSTRUCTIONS, STATE_NAMES, TACTILE_KEY
+from .export import ACTION_NAMES, CONTROL_HZ, FACT_COLUMNS, INSTRUCTIONS, STATE_NAMES, TACTILE_KEY
 
 TASK_OF_INSTRUCTION = {text: task for task, text in INSTRUCTIONS.items()}
 
@@ -191,6 +191,11 @@ def import_lerobot(root: Path, out: Path, cameras: dict[str, str] | None = None,
             decoder.close()
     for key, why in mapping["not_imported"].items():
         print(f"import: not imported {key}: {why}", file=sys.stderr)
-    return {"bags": written, "episodes": len(written), "cameras": mapping["cameras"],
+    rate = None
+    if fps != CONTROL_HZ:  # not resampled: that would be a guess at what happened between frames
+        rate = (f"the dataset runs at {fps} fps and its bags step {1000 / fps:.0f} ms apart; the lab and the "
+                f"policies step at {CONTROL_HZ} Hz, and the trainer takes each frame as a step")
+        print(f"import: {rate}", file=sys.stderr)
+    return {"rate": rate, "bags": written, "episodes": len(written), "cameras": mapping["cameras"],
             "tactile": mapping["tactile"], "not_imported": mapping["not_imported"],
             "camera_info": "not written: the dataset holds no camera intrinsics" if mapping["cameras"] else None}
