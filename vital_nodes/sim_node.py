@@ -8,7 +8,10 @@ new one arrives. A goal is an equilibrium pose plus a gripper width. After a suc
 on for the task's ``record_after_success`` steps (the hand letting go of a stack) before the ground
 truth says done, so a recording ends as `vital collect`'s do; success and reason hold from the outcome.
 
-real_time:=true (default) steps every 100 ms of wall time with the latest goal. real_time:=false
+real_time:=true (default) steps every 100 ms of wall time with the latest goal, on a schedule: a
+step the machine made late is followed by the ones it missed, so that the sim keeps wall time's pace
+(a timer alone drops the ticks it misses); more than ``MAX_BEHIND_S`` behind, it skips ahead and
+says so. real_time:=false
 steps in lockstep with its commander, as fast as the commander answers, and publishes /clock
 (+100 ms a step) for use_sim_time: each published state waits for one goal (pose and width; queued
 in order, so a replayed goal stream re-executes step for step) or for ``goal_timeout`` seconds, then
@@ -39,6 +42,8 @@ from vital.io import topics as t
 from .ros import LabNode, describe, now_ns, raw_publisher, raw_subscription, relative, run
 
 STEP_NS = 100_000_000
+TICK_S = 0.02  # how often real time checks its schedule: a step is due at most this late
+MAX_BEHIND_S = 1.0  # further behind (a stalled machine): skip the missed steps rather than race through them
 
 
 def check_episode(task: str, pad: str) -> None:
@@ -100,8 +105,10 @@ class SimNode(LabNode):
         self.sim_ns = 0
         self.waiting_for = {name for name in p("wait_for_nodes") if name}
         self._reset()
-        # lockstep steps when a goal completes (in the width callback) and checks the timeout here
-        self.create_timer(0.1 if self.config.real_time else min(0.05, self.config.goal_timeout), self._tick)
+        # real time steps on its schedule (checked here); lockstep steps when a goal completes (in the
+        # width callback) and checks the timeout here
+        self.due: float | None = None  # monotonic time the next real-time step is due
+        self.create_timer(TICK_S if self.config.real_time else min(0.05, self.config.goal_timeout), self._tick)
         self.get_logger().info(f"{self.config.task} seed {self.config.seed}, pad {self.config.pad}, "
                                f"{'real time' if self.config.real_time else 'lockstep with its commander, with /clock'}")
 
@@ -132,8 +139,23 @@ class SimNode(LabNode):
     def _tick(self) -> None:
         if self.waiting_for:
             self._publish_once_subscribed()
-        elif self.config.real_time or time.monotonic() - self.published_at >= self.config.goal_timeout:
+        elif self.config.real_time:
+            self._step_on_schedule()
+        elif time.monotonic() - self.published_at >= self.config.goal_timeout:
             self._step()
+
+    def _step_on_schedule(self) -> None:
+        """Every step due by now, 100 ms of wall time apart from the first."""
+        now = time.monotonic()
+        if self.due is None:
+            self.due = now + STEP_NS / 1e9  # the first state went out when the sim started or reset
+        if now - self.due > MAX_BEHIND_S:
+            self.get_logger().warning(f"{now - self.due:.1f} s behind real time (the machine was busy): "
+                                      "skipping the steps missed", throttle_duration_sec=10.0)
+            self.due = now
+        while now >= self.due:
+            self._step()
+            self.due += STEP_NS / 1e9
 
     def _on_reset(self, request, response):
         self._reset()
