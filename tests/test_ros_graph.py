@@ -228,6 +228,24 @@ def test_bad_goals_are_rejected_or_clamped_and_the_sim_runs_on(tmp_path):
     assert len(poses) > 30 and all(np.all(np.isfinite(p["position"])) for p in poses)
 
 
+def test_a_sim_the_machine_stalled_takes_the_steps_it_missed_and_keeps_real_time(tmp_path):
+    """Real time is a schedule: stopped for 0.6 s (as a busy machine may), sim_node then takes the 6
+    steps it missed, so its step count keeps up with wall time (a 10 Hz timer alone drops them)."""
+    sim = node("sim_node", "task:=usb_plug")
+    probe, out = monitor(tmp_path, [t.GROUND_TRUTH], duration=8)
+    wait_matched(out)
+    time.sleep(3.0)
+    sim.send_signal(signal.SIGSTOP)
+    time.sleep(0.6)
+    sim.send_signal(signal.SIGCONT)
+    assert probe.wait(30) == 0
+    stop(sim)
+    truths = [json.loads(m["text"]) for m in json.loads(out.read_text())[t.GROUND_TRUTH]]
+    steps = truths[-1]["step"] - truths[0]["step"]
+    due = (truths[-1]["stamp_ns"] - truths[0]["stamp_ns"]) / 1e8  # 100 ms steps in the wall time between
+    assert len(truths) > 40 and steps >= due - 2, (steps, due)
+
+
 def test_the_sim_holds_its_first_state_until_the_nodes_it_waits_for_subscribe(tmp_path):
     sim = node("sim_node", "task:=usb_plug", "wait_for_nodes:=['late_monitor']")
     early, early_out = monitor(tmp_path, [t.GROUND_TRUTH], duration=4)
