@@ -43,19 +43,22 @@ def recorded(tmp_path_factory):
     return root / "usb_plug" / "episode_0000"
 
 
-@pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
+@pytest.mark.parametrize("how", ["ctrl-c", "sigterm", "ctrl-c, started with SIGINT ignored"])
 def test_vital_bringup_stops_every_node_and_closes_the_recording(tmp_path, how):
     """Ctrl-C in a terminal (SIGINT to the whole process group) or SIGTERM to `vital bringup` alone:
     every node exits within its 5 s (else bringup kills it and exits 1), bringup exits 0 itself, and
-    the episode being recorded is closed, complete, as of unknown outcome."""
+    the episode being recorded is closed, complete, as of unknown outcome. Also when bringup was
+    started with SIGINT ignored, as a script's background job is: Python then keeps SIG_IGN, and
+    bringup used to outlive its nodes for good."""
     import os
 
+    ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if "ignored" in how else None
     bringup = start([sys.executable, "-m", "vital_nodes.cli", "bringup", "--task", "usb_plug", "--record",
                      "--out", str(tmp_path), "--height", str(H), "--width", str(W), "--camera-processes", "1"],
-                    start_new_session=True)
+                    start_new_session=True, preexec_fn=ignore)
     episode = tmp_path / "usb_plug" / "episode_0000"
     wait_for(lambda: bags.salvageable(episode) > 0 if episode.is_dir() else False, 90, "bringup to record")
-    if how == "ctrl-c":
+    if how.startswith("ctrl-c"):
         os.killpg(bringup.pid, signal.SIGINT)
     else:
         bringup.send_signal(signal.SIGTERM)

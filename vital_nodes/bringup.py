@@ -154,12 +154,15 @@ def finished_episodes(root: Path, task: str) -> int:
 
 
 def _interrupt(*_) -> None:
-    raise KeyboardInterrupt  # SIGTERM stops the graph like Ctrl-C
+    raise KeyboardInterrupt  # SIGINT and SIGTERM stop the graph as Ctrl-C does
 
 
 def bringup(cfg: BringupConfig) -> int:
     """Run the graph until Ctrl-C / SIGTERM, a node fails, or cfg.episodes episodes are recorded;
     then stop every node (5 s each to exit cleanly). Non-zero if a node failed or had to be killed."""
+    # Ctrl-C and SIGTERM stop the graph, also when bringup was started with SIGINT ignored (a
+    # background job of a script, nohup): Python then keeps SIG_IGN, and bringup outlived its nodes
+    signal.signal(signal.SIGINT, _interrupt)
     signal.signal(signal.SIGTERM, _interrupt)
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1` prints where it is stuck, as a node does
     already = finished_episodes(cfg.out, cfg.task) if cfg.record else 0
