@@ -9,6 +9,7 @@ from __future__ import annotations
 import atexit
 import weakref
 
+import cv2
 import mujoco
 import numpy as np
 
@@ -58,6 +59,22 @@ def _close_renderers() -> None:
     for renderer in list(_RENDERERS):
         renderer.close()
     _RENDERERS.clear()
+
+
+def tile(images: dict[str, np.ndarray], columns: int = 3, label: str = "") -> np.ndarray:
+    """Images of one size (camera images, in camera order) tiled row by row in the dict's order,
+    each captioned with its name, a short last row filled with black; ``label`` along the bottom."""
+    frames = []
+    for name, image in images.items():
+        frame = np.array(image, np.uint8)  # a copy: the caption is drawn on it
+        cv2.putText(frame, name, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+        frames.append(frame)
+    frames += [np.zeros_like(frames[0])] * (-len(frames) % columns)
+    sheet = np.vstack([np.hstack(frames[i:i + columns]) for i in range(0, len(frames), columns)])
+    if label:
+        cv2.putText(sheet, label, (6, sheet.shape[0] - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+                    (255, 255, 0), 1, cv2.LINE_AA)
+    return sheet
 
 
 class CameraRig:

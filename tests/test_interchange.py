@@ -64,8 +64,8 @@ def test_the_export_is_a_valid_v3_dataset_that_independent_readers_read_back(exp
     assert episodes[0]["vital/operator"] == "scripted" and episodes[0]["vital/task"] == "usb_plug"
 
     for camera in CAMERAS:  # each camera's file: every episode's frames end to end at 10 fps
-        probed = video.probe(out / f"videos/{camera_key(camera)}/chunk-000/file-000.mp4")
-        assert probed["frames"] == info["total_frames"] and abs(probed["fps"] - 10) < 1e-6
+        mp4 = out / f"videos/{camera_key(camera)}/chunk-000/file-000.mp4"
+        assert video.frame_count(mp4) == info["total_frames"] and abs(video.probe(mp4)["fps"] - 10) < 1e-6
         assert episodes[-1][f"videos/{camera_key(camera)}/to_timestamp"] == pytest.approx(info["total_frames"] / 10)
 
     stats = json.loads((out / "meta/stats.json").read_text())
@@ -216,7 +216,7 @@ def test_view_writes_a_page_with_a_scrubber_that_a_browser_moves_through_the_ste
     page_report = view(bag, tmp_path / "episode.html")
     assert page_report["steps"] == length
     film = view(bag, tmp_path / "episode.mp4")
-    assert video.probe(tmp_path / "episode.mp4")["frames"] == film["steps"] == length
+    assert video.frame_count(tmp_path / "episode.mp4") == film["steps"] == length
 
     chromium_path = shutil.which("chromium") or shutil.which("chromium-browser")
     assert chromium_path, "no chromium: `make test` installs Debian's (make browser-deps)"

@@ -41,7 +41,7 @@ from vital.io import topics as t
 
 from .ros import LabNode, describe, now_ns, raw_publisher, raw_subscription, relative, run
 
-STEP_NS = 100_000_000
+STEP_NS = 1_000_000_000 // LabConfig.control_hz  # a step per goal: 100 ms at 10 Hz
 TICK_S = 0.02  # how often real time checks its schedule: a step is due at most this late
 MAX_BEHIND_S = 1.0  # further behind (a stalled machine): skip the missed steps rather than race through them
 

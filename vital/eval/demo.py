@@ -18,14 +18,13 @@ import imageio.v2 as imageio
 import numpy as np
 
 from sim_bridge import Lab, LabConfig
-from sim_bridge.cameras import CAMERA_NAMES
+from sim_bridge.cameras import CAMERA_NAMES, tile
 from sim_bridge.operators import run_episode
 from sim_bridge.tasks import TASKS
 
 from ..training.train import make_config, train
 from .evaluate import evaluate
 from .reproduce import Cell, ensure_demos, report_table, reproduce
-from .video import tile
 
 
 def run_demo(out: Path, tasks: list[str] | None = None, seed: int = 0, moments: int = 5,

@@ -1,4 +1,4 @@
-"""Frames and films of the lab: camera images tiled with captions, and an MP4 of a policy's trial."""
+"""An MP4 of a policy's trial: the cameras tiled with captions beside the GelSight and the outcome."""
 
 from __future__ import annotations
 
@@ -6,24 +6,8 @@ import cv2
 import imageio.v2 as imageio
 import numpy as np
 
-from sim_bridge.cameras import CameraRig
+from sim_bridge.cameras import CameraRig, tile
 from sim_bridge.gelsight import lab_preview
-
-
-def tile(images: dict[str, np.ndarray], columns: int = 3, label: str = "") -> np.ndarray:
-    """Images of one size (camera images, in camera order) tiled row by row in the dict's order,
-    each captioned with its name; ``label`` along the bottom."""
-    frames = []
-    for name, image in images.items():
-        frame = image.copy()
-        cv2.putText(frame, name, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
-        frames.append(frame)
-    rows = [np.hstack(frames[i:i + columns]) for i in range(0, len(frames), columns)]
-    sheet = np.vstack(rows)
-    if label:
-        cv2.putText(sheet, label, (6, sheet.shape[0] - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
-                    (255, 255, 0), 1, cv2.LINE_AA)
-    return sheet
 
 
 class TrialVideo:

@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from sim_bridge import LabConfig
+
 from ..data.dataset import Preprocessing, decode_bag
 from ..data.features import CAMERA_NAMES
 from ..io import bags
@@ -30,7 +32,7 @@ from ..io.files import writable_folder
 from . import lerobot as fmt
 from . import video
 
-CONTROL_HZ = 10
+CONTROL_HZ = LabConfig.control_hz  # the recordings' rate: a frame per step
 ROBOT_TYPE = "franka_panda"
 STATE_NAMES = ["ee.x", "ee.y", "ee.z", "gripper.width"]
 ACTION_NAMES = ["goal.x", "goal.y", "goal.z", "goal.width"]

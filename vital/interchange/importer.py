@@ -171,9 +171,8 @@ def import_lerobot(root: Path, out: Path, cameras: dict[str, str] | None = None,
             try:
                 for i in range(episode["length"]):
                     ns = start_ns + i * step_ns
-                    half = float(state[i, 3]) / 2
                     pairs = [(t.EE_POSE, msg.pose_stamped(ns, t.WORLD_FRAME, state[i, :3])),
-                             (t.GRIPPER_STATES, msg.joint_state(ns, t.FINGER_NAMES, [half, half], frame_id=t.BASE_FRAME)),
+                             (t.GRIPPER_STATES, lm.fingers_at_width(ns, state[i, 3])),
                              *lm.goal_messages(ns, action[i])]
                     for camera, frames_of in images.items():
                         pairs.append((t.camera_compressed(camera),

@@ -73,7 +73,7 @@ def concatenate(parts: list[Path], path: Path) -> None:
 
 
 def probe(path: Path) -> dict:
-    """The video stream's codec, pixel format, size, rate, frame count and duration (s)."""
+    """The video stream's codec, pixel format, size, rate and duration (s), from its header."""
     import imageio_ffmpeg
 
     reader = imageio_ffmpeg.read_frames(str(path))
@@ -81,12 +81,18 @@ def probe(path: Path) -> dict:
         meta = next(reader)
     finally:
         reader.close()
-    frames, _ = imageio_ffmpeg.count_frames_and_secs(str(path))
     # the codec as FFmpeg names it, e.g. "av1 (libdav1d)": its first word is the canonical name
     codec = re.split(r"[\s(]", meta.get("codec", "") or "?")[0]
     return {"codec": codec, "pix_fmt": (meta.get("pix_fmt") or "").split("(")[0].strip(),
             "width": int(meta["size"][0]), "height": int(meta["size"][1]), "fps": float(meta["fps"]),
-            "frames": int(frames), "duration": float(meta.get("duration") or 0.0)}
+            "duration": float(meta.get("duration") or 0.0)}
+
+
+def frame_count(path: Path) -> int:
+    """The number of frames in the file, counted by decoding it (a header's count can be wrong)."""
+    import imageio_ffmpeg
+
+    return int(imageio_ffmpeg.count_frames_and_secs(str(path))[0])
 
 
 def frame_times(path: Path) -> np.ndarray:

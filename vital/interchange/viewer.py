@@ -1,6 +1,6 @@
 """`vital view BAG`: one recorded episode for a person, as an HTML page with a scrubber or an MP4.
 
-Each step shows the six cameras tiled 2 x 3 and the GelSight's LAB preview, and under them the
+Each step shows the six cameras and the GelSight's LAB preview four to a row, and under them the
 state (EE x, y, z, gripper width) and the goal over the whole episode with a cursor at the step.
 The page is one self-contained file (the frames as JPEG, the curves as numbers, a little script):
 a slider, the arrow keys and a play button move through the steps. The MP4 draws the same at
@@ -17,6 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from sim_bridge.cameras import tile
 from sim_bridge.gelsight import lab_preview
 
 from ..data.dataset import Preprocessing, decode_bag
@@ -45,14 +46,7 @@ def episode_frames(bag: Path) -> dict:
             views.append(cv2.resize(lab_preview(np.asarray(arrays["tactile"][i], np.float32)), (w, h),
                                     interpolation=cv2.INTER_AREA))
         names = [*cameras, *(["gelsight"] if tactile_size else [])]
-        labelled = []
-        for name, view in zip(names, views):
-            view = np.ascontiguousarray(view)
-            cv2.putText(view, name, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
-            labelled.append(view)
-        while len(labelled) % 4:  # rows of four: 6 cameras and the gel make two
-            labelled.append(np.zeros((h, w, 3), np.uint8))
-        tiles.append(np.vstack([np.hstack(labelled[r:r + 4]) for r in range(0, len(labelled), 4)]))
+        tiles.append(tile(dict(zip(names, views)), columns=4))  # rows of four: 6 cameras and the gel make two
     return {"facts": facts, "cameras": cameras, "state": np.asarray(arrays["state"]),
             "goal": np.asarray(arrays["goal"]), "tiles": tiles}
 
@@ -80,8 +74,8 @@ def _plot(state: np.ndarray, goal: np.ndarray, step: int, width: int) -> np.ndar
 def write_mp4(episode: dict, path: Path, fps: int = 10) -> int:
     """The episode as an MP4 (libx264): tiles above the curves, a frame per step; the frame count."""
     frames = []
-    for i, tile in enumerate(episode["tiles"]):
-        sheet = np.vstack([tile, _plot(episode["state"], episode["goal"], i, tile.shape[1])])
+    for i, views in enumerate(episode["tiles"]):
+        sheet = np.vstack([views, _plot(episode["state"], episode["goal"], i, views.shape[1])])
         caption = f"{episode['facts'].get('task', '')} seed {episode['facts'].get('seed', '')} step {i}"
         cv2.putText(sheet, caption, (6, sheet.shape[0] - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
         frames.append(sheet[: sheet.shape[0] // 2 * 2, : sheet.shape[1] // 2 * 2])
@@ -150,8 +144,8 @@ show(0);
 def write_html(episode: dict, path: Path, fps: int = 10, quality: int = 80) -> int:
     """The episode as one self-contained HTML page with a scrubber; the number of steps."""
     frames = []
-    for tile in episode["tiles"]:
-        ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(tile, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    for views in episode["tiles"]:
+        ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(views, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
         frames.append(base64.b64encode(jpeg.tobytes()).decode())
     facts = episode["facts"]
     title = f"{facts.get('task', 'episode')} seed {facts.get('seed', '?')}"

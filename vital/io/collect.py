@@ -36,7 +36,7 @@ from . import bags
 from . import lab_messages as lm
 from .files import writable_folder
 
-STEP_NS = 100_000_000  # 10 Hz
+STEP_NS = 1_000_000_000 // LabConfig.control_hz  # a step per goal: 100 ms at 10 Hz
 
 
 def record_episode(lab: Lab, path: Path, task: str, seed: int, pad: str = "train", dart_noise: float = 0.0,

@@ -37,13 +37,17 @@ def static_messages(ns: int, static, robot_description: str) -> list[tuple[str, 
     return [(t.TF_STATIC, msg.tf_message(ns, static)), (t.ROBOT_DESCRIPTION, msg.string(robot_description))]
 
 
+def fingers_at_width(ns: int, width: float) -> bytes:
+    """A JointState of both fingers at half the gripper width each (a finger goal, or the finger
+    state of a recording that kept only the width)."""
+    half = float(width) / 2  # exact: half + half == width
+    return msg.joint_state(ns, t.FINGER_NAMES, [half, half], frame_id=t.BASE_FRAME)
+
+
 def goal_messages(ns: int, goal) -> list[tuple[str, bytes]]:
     """The goal state (x, y, z, gripper width) as an equilibrium pose (the gripper pointing down) and
-    a finger goal: a JointState of both fingers at half the width each, stamped like the pose so that
-    readers pair the two by stamp."""
-    half = float(goal[3]) / 2  # exact: half + half == width
-    return [(t.GOAL_POSE, msg.pose_stamped(ns, t.WORLD_FRAME, goal[:3])),
-            (t.GOAL_WIDTH, msg.joint_state(ns, t.FINGER_NAMES, [half, half], frame_id=t.BASE_FRAME))]
+    a finger goal (``fingers_at_width``), stamped like the pose so that readers pair the two by stamp."""
+    return [(t.GOAL_POSE, msg.pose_stamped(ns, t.WORLD_FRAME, goal[:3])), (t.GOAL_WIDTH, fingers_at_width(ns, goal[3]))]
 
 
 def width_from_goal(message) -> float:
