@@ -313,3 +313,23 @@ def test_a_malformed_gripper_goal_is_named():
     bad = msg.deserialize(msg.joint_state(0, ["panda_finger_joint1"], [0.02]), t.TYPES[t.GOAL_WIDTH])
     with pytest.raises(ValueError, match="a gripper goal names panda_finger_joint1, panda_finger_joint2"):
         lm.width_from_goal(bad)
+
+
+def test_the_recorder_gives_the_memory_an_episode_freed_back_to_the_os():
+    """glibc keeps freed heap pages in a fragmented heap (the soak's recorder crept up 11% in 30 min);
+    ``return_freed_memory``, run after each saved episode, hands them back."""
+    import gc
+
+    from vital.io.recording import return_freed_memory
+
+    def rss_mb() -> float:
+        return int(Path("/proc/self/statm").read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6
+
+    chunks = [bytes(4000) for _ in range(50_000)]  # ~200 MB of malloc'd chunks, like an episode's buffers
+    survivors = chunks[::50]  # one kept in 50 pins the heap: glibc cannot shrink it from the top
+    del chunks
+    gc.collect()
+    before = rss_mb()
+    return_freed_memory()
+    after = rss_mb()
+    assert len(survivors) == 1000 and before - after > 100, (before, after)

@@ -16,6 +16,8 @@ Both go into the bag's ``custom_data`` (JSON, topics with nonzero counts) when t
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import json
 import queue
 import threading
@@ -31,6 +33,23 @@ from . import topics as t
 SEQUENCE_UNSUPPORTED = 2**64 - 1
 QUEUE_SECONDS = 5.0   # the queue holds this much of every recorded stream at its rate
 STEP_HZ = 10.0        # the rate of every stream that is not latched (the sim's steps)
+
+
+def _libc_malloc_trim():
+    try:
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+    except (OSError, AttributeError):  # not glibc: nothing to trim
+        return None
+
+
+_MALLOC_TRIM = _libc_malloc_trim()
+
+
+def return_freed_memory() -> None:
+    """Give the heap memory an episode's buffers freed back to the OS (glibc's malloc_trim), which
+    glibc otherwise keeps: the recorder's RSS crept up over a 30-minute soak (docs/reliability.md)."""
+    if _MALLOC_TRIM is not None:
+        _MALLOC_TRIM(0)
 
 
 @dataclass
@@ -149,6 +168,7 @@ class EpisodeQueue:
                 episode.writer.discard()
                 episode.discarded.set()
                 self._on_done("discarded", episode, None)
+                return_freed_memory()
                 continue
             if episode.failed.is_set():
                 continue  # a write error ended it, or it is being discarded: what follows for it is dropped
@@ -162,6 +182,7 @@ class EpisodeQueue:
                 elif kind == "close":
                     episode.writer.close(**payload, **episode.report())
                     self._on_done("saved", episode, None)
+                    return_freed_memory()
             except OSError as error:
                 episode.failed.set()
                 episode.writer.abort()
