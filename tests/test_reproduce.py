@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from vital.eval.claims import CLAIMS, check, claims_table
+from vital.eval.claims import CLAIMS, check, claims_table, judge
 from vital.cli import main
 from vital.eval.evaluate import Trial, summarize
 from vital.eval.reproduce import Cell, cells, load_results, overrides_for, report_table, reproduce
@@ -146,8 +146,23 @@ def test_claims_are_judged_by_the_stated_rule_on_hand_made_cells():
     assert verdict("tactile-only DP never succeeds") == {"measured": "0/20 and 1/20", "p": None, "verdict": "contradicted"}
     touch = verdict("touch raises success, random encoders (DP)")
     assert touch["verdict"] == "not run" and "diffusion_visuotactile_random" in touch["measured"]
+    # a task's claims judged together: Holm's step-down correction, by hand (the i-th smallest of k
+    # p-values times k - i, never below the one before, at most 1), and verdicts by the corrected p
+    judged = {claim.text: outcome for claim, outcome in judge("usb_plug", results)}
+    raw = sorted(o["p"] for o in judged.values() if o["p"] is not None)
+    expected, running = [], 0.0
+    for i, p in enumerate(raw):
+        running = max(running, min(1.0, (len(raw) - i) * p))
+        expected.append(running)
+    assert len(raw) == 7 and sorted(o["p_holm"] for o in judged.values() if "p_holm" in o) == pytest.approx(expected)
+    corrected = judged["pretraining raises visuo-tactile success (ACT)"]  # significant alone, not among seven
+    assert corrected["p"] < 0.05 <= corrected["p_holm"] and corrected["verdict"] == "opposite direction"
+    assert judged["pretraining raises vision-only success (ACT)"]["verdict"] == "reproduced"
+    assert judged["tactile-only DP never succeeds"]["verdict"] == "contradicted" and "p_holm" not in judged[
+        "tactile-only DP never succeeds"]
     table = claims_table("usb_plug", results)
     assert table.count("\n") == len(CLAIMS["usb_plug"]) + 1 and "| 2/20 -> 15/20 |" in table
+    assert "| p (Holm) | p (uncorrected) |" in table and "| opposite direction |" in table
     assert claims_table("cube_stack", {}).count("| not run |") == len(CLAIMS["cube_stack"]) == 6
     # the paper's strain changes are usb_plug's; a block task's table shows none
     assert "| -65% (-20%) |" in report_table("usb_plug", results)

@@ -16,3 +16,5 @@ def test_three_minutes_of_recording_lose_nothing_and_every_bag_reads_back(tmp_pa
     assert report["killed_at_stop"] == []  # every node exited within 5 s of SIGINT
     for name, fds in report["open_fds"].items():  # a descriptor kept per episode would show over the episodes
         assert fds["end"] <= fds["first_episode"] + 2, (name, fds)
+    for name, rss in report["rss_mb_at_saves"].items():  # sampled as each episode was saved
+        assert 2 <= rss["saves"] == len(rss["all"]) <= report["episodes"] and rss["first"] > 0, (name, rss)

@@ -13,6 +13,10 @@ arrives on every sensor topic. Reported:
 - rss_mb / open_fds: every node's resident memory and open file descriptors when the first
   episode is saved and at the end (/proc), and the growth between; rss_mb_by_minute: every node's
   resident memory each minute from then on (a leak grows steadily; allocator growth levels off);
+  rss_mb_at_saves: every node's resident memory each time an episode has just been saved, and the
+  growth from the first to the last (the same point of the episode cycle each time: the recorder
+  gives the heap an episode freed back to the OS as it saves, so the minute samples, taken anywhere
+  in an episode, swing by the size of one episode's buffers);
 - episodes: recorded, each checked with both independent readers (rosbags and mcap: every message
   read back); damaged: those that were not;
 - lost: what the recorder reports its DDS readers never got (publisher sequence numbers) and what
@@ -132,11 +136,17 @@ def bench_soak(minutes: float = 30.0, task: str = "usb_plug", height: int = 240,
             _wait(lambda: bags.scan(root / "bags" / task)["finished"], 600, "the first episode to be saved", graph)
             first = {name: _proc_stats(p.pid) for name, p in graph.processes.items()}
             by_minute = {name: [] for name in graph.processes}
+            at_saves = {name: [stats[0]] for name, stats in first.items()}
+            saved = len(bags.scan(root / "bags" / task)["finished"])
             sampled = time.monotonic()
             while time.time() - start < minutes * 60:
                 if graph.failed():
                     raise RuntimeError(f"bench soak: {'; '.join(graph.failed())}")
                 time.sleep(1.0)
+                if (now_saved := len(bags.scan(root / "bags" / task)["finished"])) > saved:
+                    saved = now_saved
+                    for name, p in graph.processes.items():
+                        at_saves[name].append(_proc_stats(p.pid)[0])
                 if time.monotonic() - sampled >= 60.0:
                     sampled += 60.0
                     for name, p in graph.processes.items():
@@ -162,6 +172,9 @@ def bench_soak(minutes: float = 30.0, task: str = "usb_plug", height: int = 240,
         "rss_mb": {name: {"first_episode": round(first[name][0], 1), "end": round(last[name][0], 1),
                           "growth_pct": round(100 * (last[name][0] / first[name][0] - 1), 2)} for name in first},
         "rss_mb_by_minute": by_minute,
+        "rss_mb_at_saves": {name: {"first": round(values[0], 1), "last": round(values[-1], 1), "saves": len(values),
+                                   "growth_pct": round(100 * (values[-1] / values[0] - 1), 2),
+                                   "all": [round(v, 1) for v in values]} for name, values in at_saves.items()},
         "open_fds": {name: {"first_episode": first[name][1], "end": last[name][1]} for name in first},
         "episodes": len(scan["finished"]), "unfinished": [str(p) for p in scan["unfinished"]],
         "damaged": damaged, "lost": lost, "overflowed": overflowed, "killed_at_stop": killed,

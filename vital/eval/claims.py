@@ -2,10 +2,13 @@
 
 Success rates are compared with Fisher's exact test (two-sided) on the two cells' successes out of
 their trials, strain with the Mann-Whitney U test (two-sided) on the two cells' per-trial strains.
-A comparison is "reproduced" when the measured difference has the paper's sign and p < 0.05, "same
-direction, not significant" when it has the sign but not the significance, "no difference" when the
-two are equal, and "opposite direction" (with "significant" when p < 0.05) otherwise. A claim that a
-configuration never succeeds is reproduced when every one of its cells has no success.
+The p-values of a task's claims are corrected together with Holm's step-down method (`judge`); the
+uncorrected p stands beside. A comparison is "reproduced" when the measured difference has the
+paper's sign and the corrected p < 0.05, "same direction, not significant" when it has the sign but
+not the significance, "no difference" when the two are equal, and "opposite direction" (with
+"significant" when the corrected p < 0.05) otherwise. A claim that a configuration never succeeds
+is reproduced when every one of its cells has no success. docs/results/judgement.md states the rule
+for the grid's reruns.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from scipy.stats import fisher_exact, mannwhitneyu
+from statsmodels.stats.multitest import multipletests
 
 ALPHA = 0.05
 
@@ -109,8 +113,10 @@ def _comparison(difference: float, p: float) -> str:
 
 def check(claim: Claim, results: dict[str, dict]) -> dict:
     """{"measured": text, "p": p-value or None, "verdict": text} of one claim on evaluated cells
-    (`vital eval` summaries by cell name, with per-trial records); success comparisons also give
-    "milestones": how many trials of each cell reached each stage of the task, with Fisher's p."""
+    (`vital eval` summaries by cell name, with per-trial records), the claim taken alone (its p
+    uncorrected; `judge` corrects a task's claims together); comparisons also give "difference"
+    (positive: the paper's direction), success comparisons "milestones": how many trials of each
+    cell reached each stage of the task, with Fisher's p (uncorrected: they describe, not judge)."""
     missing = [name for name in claim.cells if name not in results]
     if missing:
         return {"measured": "not run: " + ", ".join(missing), "p": None, "verdict": "not run"}
@@ -126,7 +132,7 @@ def check(claim: Claim, results: dict[str, dict]) -> dict:
                   for stage in cells[0].get("milestones", {})]
         reached = ", ".join(f"{stage} {x} -> {y} (p {_fisher(x, n, y, m):.2g})" for stage, x, y in stages)
         return {"measured": f"{a}/{n} -> {b}/{m}", "p": p, "verdict": _comparison(b / m - a / n, p),
-                "milestones": reached}
+                "difference": b / m - a / n, "milestones": reached}
     if claim.kind == "lower strain":
         if any("per_trial" not in r for r in cells):
             return {"measured": "per-trial strains not recorded", "p": None, "verdict": "not judged"}
@@ -135,8 +141,22 @@ def check(claim: Claim, results: dict[str, dict]) -> dict:
         median_before, median_after = cells[0]["strain_median"], cells[1]["strain_median"]
         change = median_after / median_before - 1 if median_before > 0 else 0.0
         return {"measured": f"{median_before:.3f} -> {median_after:.3f} px ({signed_percent(change)})", "p": p,
-                "verdict": _comparison(median_before - median_after, p)}
+                "verdict": _comparison(median_before - median_after, p), "difference": median_before - median_after}
     raise ValueError(f"claim {claim.text!r}: unknown kind {claim.kind!r}")
+
+
+def judge(task: str, results: dict[str, dict]) -> list[tuple[Claim, dict]]:
+    """Every claim of the task checked on ``results``, the p-values of those that have one corrected
+    together by Holm's method: each such outcome gets "p_holm" and its verdict by it ("p" stays the
+    uncorrected value)."""
+    outcomes = [(claim, check(claim, results)) for claim in CLAIMS[task]]
+    tested = [outcome for _, outcome in outcomes if outcome["p"] is not None]
+    if tested:
+        corrected = multipletests([outcome["p"] for outcome in tested], alpha=ALPHA, method="holm")[1]
+        for outcome, p_holm in zip(tested, corrected):
+            outcome["p_holm"] = float(p_holm)
+            outcome["verdict"] = _comparison(outcome["difference"], float(p_holm))
+    return outcomes
 
 
 def compare(first: dict, second: dict) -> dict:
@@ -158,12 +178,12 @@ def compare(first: dict, second: dict) -> dict:
 
 
 def claims_table(task: str, results: dict[str, dict]) -> str:
-    """The task's claims as a Markdown table."""
-    lines = ["| the paper's claim | paper | measured here | p | verdict | trials reaching each stage (p) |",
-             "|---|---|---|---|---|---|"]
-    for claim in CLAIMS[task]:
-        outcome = check(claim, results)
-        p = "" if outcome["p"] is None else f"{outcome['p']:.2g}"
-        lines.append(f"| {claim.text} | {claim.paper} | {outcome['measured']} | {p} | {outcome['verdict']} | "
+    """The task's claims as a Markdown table, judged by `judge` (Holm-corrected p, the uncorrected beside)."""
+    lines = ["| the paper's claim | paper | measured here | p (Holm) | p (uncorrected) | verdict "
+             "| trials reaching each stage (uncorrected p) |",
+             "|---|---|---|---|---|---|---|"]
+    for claim, outcome in judge(task, results):
+        p, p_holm = ("", "") if outcome["p"] is None else (f"{outcome['p']:.2g}", f"{outcome['p_holm']:.2g}")
+        lines.append(f"| {claim.text} | {claim.paper} | {outcome['measured']} | {p_holm} | {p} | {outcome['verdict']} | "
                      f"{outcome.get('milestones', '')} |")
     return "\n".join(lines)

@@ -324,7 +324,9 @@ def write_report(task: str, profile: str, docs: Path, command: str = "", runs: P
     text += [report_table(task, results), "", f"![success rates]({name}.png)", "",
              "## The paper's claims, checked", "",
              "Success compared by Fisher's exact test, strain by the Mann-Whitney U test on the per-trial "
-             "strains (both two-sided); reproduced = the paper's direction with p < 0.05 (`vital/eval/claims.py`).", "",
+             "strains (both two-sided), the task's p-values corrected together by Holm's method (the uncorrected "
+             "beside); reproduced = the paper's direction with corrected p < 0.05 (`vital/eval/claims.py`, "
+             "docs/results/judgement.md).", "",
              claims_table(task, results), "", "## Cells", ""]
     for cell_name, r in sorted(results.items()):
         reasons = ", ".join(f"{k}: {v}" for k, v in r["failure_reasons"].items()) or "none"
