@@ -425,6 +425,21 @@ def test_training_commands_keep_openmp_default_waits_unless_told(small_bags, tmp
     assert run("-c", "import os, vital; print(os.environ['OMP_WAIT_POLICY'])").strip() == "PASSIVE"
 
 
+def test_vital_processes_run_numpy_blas_on_one_thread_unless_told():
+    """numpy's OpenBLAS is loaded with one thread in any process that imports vital first (nodes,
+    evaluation workers, the CLI); an OPENBLAS_NUM_THREADS from the environment wins."""
+    probe = ("import vital, numpy, threadpoolctl; print([i['num_threads'] for i in threadpoolctl.threadpool_info()"
+             " if i['internal_api'] == 'openblas'])")
+
+    def blas_threads(**extra):
+        env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"} | extra
+        return json.loads(subprocess.run([sys.executable, "-c", probe], env=env, check=True, capture_output=True,
+                                         text=True, timeout=120).stdout)
+
+    assert blas_threads() == [1]
+    assert blas_threads(OPENBLAS_NUM_THREADS="2") == [2]
+
+
 @pytest.mark.parametrize("name", list(POLICIES))
 def test_ddp_training_keeps_both_processes_in_step(name, small_bags, tmp_path):
     """`vital train` under torchrun, two gloo processes: each takes half of every batch and the

@@ -10,7 +10,10 @@ import pytest
 from vital.eval.claims import CLAIMS, check, claims_table, judge
 from vital.cli import main
 from vital.eval.evaluate import Trial, summarize
+from vital.eval.grid_recipes import STACKING_TASKS, grid_recipe
 from vital.eval.reproduce import Cell, cells, load_results, overrides_for, report_table, reproduce
+from vital.io.collect import collect
+from vital.training.train import make_config as train_config
 
 TINY_PRETRAIN = ["steps=4", "val_every=4", "val_sets=2", "n_samples=5", "episodes_per_step=2", "dt_min=3",
                  "cameras=wrist,front", "image_size=32x48", "tactile_size=32x48", "threads=2"]
@@ -56,6 +59,8 @@ def test_tiny_grid_end_to_end_then_resumes(small_bags, tmp_path):
     assert "| act | vision |" in report and "| diffusion | tactile |" in report
     assert "| diffusion | vision |" not in report  # only cells that ran are reported
     assert "trials that reached: lifted" in report
+    assert "Recipe profile: the profile's own settings" in report
+    assert all(result["recipe"] == "profile" for result in results.values())
 
     # the finished encoders as another machine would have timed them: the same encoders (checked below)
     metrics_path = runs / "metrics.json"
@@ -93,6 +98,52 @@ def test_a_file_that_is_not_a_grid_record_is_refused(tmp_path):
         (tmp_path / "usb_plug_cpu.json").write_text(text)
         with pytest.raises(ValueError, match="usb_plug_cpu.json: not a grid record"):
             load_results(tmp_path, "usb_plug", "cpu")
+
+
+def test_the_frozen_recipe_gives_every_cell_of_every_task_a_valid_config():
+    """Issue 22's recipe: cached frozen features and its steps in every cell, keypoints from layer1 for
+    ACT on the stacking tasks only, Diffusion Policy's relative goals likewise; its files are its own."""
+    frozen, plain = grid_recipe("frozen"), grid_recipe("profile")
+    for task in ("usb_plug", *STACKING_TASKS):
+        stacking = task in STACKING_TASKS
+        for cell in cells():
+            config = train_config(cell.policy, "cpu", cell.modality, "encoders.pt" if cell.init == "vital" else None,
+                                  overrides_for(cell.policy, frozen.train_overrides(task)))
+            assert config.cache_features and config.val_every == 1000, (task, cell)
+            if cell.policy == "act":
+                assert (config.steps, config.lr, config.lr_schedule, config.warmup_steps) == (8000, 3e-4, "cosine", 500)
+                assert (config.keypoints, config.keypoint_layer, config.ensemble_k) == \
+                    ((32, 1, 0.01) if stacking else (0, 2, train_config("act", "cpu", cell.modality).ensemble_k))
+            else:
+                assert (config.steps, config.ema_decay, config.relative_actions) == (10000, 0.999, stacking)
+        assert plain.train_overrides(task) == [] and plain.files(task, "cpu") == f"{task}_cpu"
+        assert frozen.files(task, "cpu") == f"{task}_cpu_frozen" and "dart_noise=0.0025" in frozen.describe(task)
+    with pytest.raises(ValueError, match="unknown grid recipe 'fast'; valid: profile, frozen"):
+        grid_recipe("fast")
+
+
+def test_a_recipe_grid_on_demos_of_its_own_and_not_on_others(small_bags, tmp_path):
+    """The frozen recipe refuses demos collected without its DART noise (naming the folder), writing
+    nothing; on DART demos one cell runs with cached features into files of the recipe's names."""
+    docs, kwargs = tmp_path / "docs", dict(episodes=3, trials=1, max_steps=4, workers=1, video=False, eval_trials=1,
+                                           train_overrides=TINY_TRAIN, cache_dir=tmp_path / "cache")
+    grid = [Cell("act", "vision", "random")]
+    with pytest.raises(ValueError, match=r"usb_plug: demos collected with DART noise 0 m where 0.0025 m is asked for"):
+        reproduce("usb_plug", "cpu", bags=small_bags, runs=tmp_path / "runs", docs=docs, grid=grid, recipe="frozen",
+                  log=lambda *a: None, **kwargs)
+    assert not docs.exists()
+
+    bags = tmp_path / "dart"
+    collect("usb_plug", 3, bags, height=48, width=64, dart_noise=0.0025, progress=False)
+    lines = []
+    results = reproduce("usb_plug", "cpu", bags=bags, runs=tmp_path / "runs", docs=docs, grid=grid, recipe="frozen",
+                        eval_every=3, log=lines.append, **kwargs)
+    assert results["act_vision_random"]["recipe"] == "frozen"
+    assert load_results(docs, "usb_plug", "cpu", "frozen") == results
+    assert any("encoder features" in str(line) for line in lines)  # cache_features came from the recipe
+    assert sorted(p.name for p in docs.iterdir()) == ["usb_plug_cpu_frozen.json", "usb_plug_cpu_frozen.md",
+                                                      "usb_plug_cpu_frozen.png"]
+    assert "Recipe frozen: issue 22's recipe" in (docs / "usb_plug_cpu_frozen.md").read_text()
 
 
 def test_grid_order_and_override_prefixes():

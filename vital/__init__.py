@@ -6,12 +6,20 @@ process off its core and every call becomes several times slower (`OMP_WAIT_POLI
 bench policy CKPT` against the default measures it beside the lab; docs/benchmarks.md).
 Waiting passively is set here, before anything imports torch, unless the environment says otherwise.
 Training has the machine to itself, and there the short spins pay: see `train_alone`.
+
+numpy's OpenBLAS runs one thread per process for the same reason, unless the environment says
+otherwise: our numpy matrices are small (the GelSight's 240 x 320 strain map interpolated from its
+markers, the controller's Jacobians), and OpenBLAS's worker threads, which spin after each call,
+made the GelSight map 2.4x slower beside a training run (25.3 against 10.5 ms a frame,
+docs/reliability.md). Torch's own matrix work is not affected. Like the wait policy, it must be set
+before numpy is first imported.
 """
 
 import os
 
 _WAIT_POLICY_GIVEN = "OMP_WAIT_POLICY" in os.environ
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 
 def train_alone() -> None:

@@ -7,12 +7,11 @@ once per sim step (10 Hz), stamped with the step's time.
 
 from __future__ import annotations
 
-
 from sim_bridge import LabConfig
 from sim_bridge.gelsight import lab_preview
+from sim_bridge.mirror import MirrorLab
 from vital.io import lab_messages as lm
 from vital.io import topics as t
-from sim_bridge.mirror import MirrorLab
 
 from .ros import LabNode, describe, raw_publisher, raw_subscription, run
 

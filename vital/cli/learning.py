@@ -8,6 +8,7 @@ import json
 import sys
 from pathlib import Path
 
+from ..eval.grid_recipes import DEFAULT_GRID_RECIPE, GRID_RECIPES
 from .common import add_device, first_process, print_json, task_name
 
 
@@ -139,22 +140,25 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
     split = lambda text: [x for x in text.split(",") if x]  # noqa: E731
     grid = cells(split(args.policies), split(args.modalities), split(args.encoders))
+    recipe = GRID_RECIPES[args.recipe]
     command = "vital " + " ".join(shlex.quote(a) for a in sys.argv[1:] if a != "--report-only")
     if args.report_only:
-        runs = Path(args.runs) if args.runs else default_runs(args.task, args.profile)
-        print(f"report: {write_report(args.task, args.profile, Path(args.docs), command, runs)}")
+        runs = Path(args.runs) if args.runs else default_runs(args.task, args.profile, args.recipe)
+        print(f"report: {write_report(args.task, args.profile, Path(args.docs), command, runs, args.recipe)}")
         return 0
+    print(f"recipe {recipe.describe(args.task)}")
     results = reproduce(args.task, args.profile, bags=Path(args.bags), runs=Path(args.runs) if args.runs else None,
                         docs=Path(args.docs), episodes=args.episodes, trials=args.trials, noise=args.noise,
                         pad=args.pad, max_steps=args.max_steps, workers=args.workers, grid=grid,
                         pretrain_overrides=args.pretrain_set, train_overrides=args.train_set,
                         cache_dir=Path(args.cache) if args.cache else None, video=not args.no_video,
-                        command=command, device=args.device, eval_every=args.eval_every, eval_trials=args.eval_trials)
+                        command=command, device=args.device, eval_every=args.eval_every, eval_trials=args.eval_trials,
+                        recipe=args.recipe)
     for name, result in results.items():
         low, high = result["wilson_95"]
         print(f"{name:28s} success {result['success_rate']:.2f} [{low:.2f}, {high:.2f}], "
               f"strain median {result['strain_median']:.3f} px")
-    print(f"report: {Path(args.docs) / f'{args.task}_{args.profile}.md'}")
+    print(f"report: {Path(args.docs) / f'{recipe.files(args.task, args.profile)}.md'}")
     return 0
 
 
@@ -275,10 +279,13 @@ def add_commands(sub, bench_sub) -> None:
                          "modalities x encoders, evaluation, docs/results/<task>_<profile>.md (resumable)")
     rep.add_argument("--task", type=task_name, required=True)
     rep.add_argument("--profile", choices=["cpu", "paper"], default="cpu")
+    rep.add_argument("--recipe", choices=list(GRID_RECIPES), default=DEFAULT_GRID_RECIPE,
+                     help="what demos, pretraining and cells get beyond the profile (vital/eval/grid_recipes.py; "
+                     "frozen: issue 22's, files <task>_<profile>_frozen.*; default: %(default)s, the profile alone)")
     rep.add_argument("--bags", default="bags", help="demos are reused from / collected into BAGS/<task>")
     rep.add_argument("--episodes", type=int, default=100, help="demonstrations to have (paper: 100)")
-    rep.add_argument("--runs", help="demos' encoders, checkpoints and videos (default runs/reproduce/<task>_<profile>); "
-                     "the cells' records go to DOCS/<task>_<profile>.json")
+    rep.add_argument("--runs", help="demos' encoders, checkpoints and videos (default runs/reproduce/<task>_<profile>"
+                     "[_<recipe>]); the cells' records go to DOCS/<task>_<profile>[_<recipe>].json")
     rep.add_argument("--docs", default="docs/results", help="where the report, its JSON and its chart go")
     rep.add_argument("--policies", default="act,diffusion")
     rep.add_argument("--modalities", default="vision,visuotactile,tactile")

@@ -1,6 +1,6 @@
 """`vital reproduce`: the paper's experiment grid for one task, end to end and resumable.
 
-    vital reproduce --task usb_plug --profile cpu
+    vital reproduce --task usb_plug --profile cpu [--recipe frozen]
 
 1. demos: reuses the finished bags under <bags>/<task>, collecting seeds 0, 1, ... that are
    missing until there are ``--episodes`` (100);
@@ -9,6 +9,9 @@
    tactile x random / VITaL initialisation, trained (<runs>/<cell>.pt) and evaluated with the
    paper's protocol (20 trials, 2.5 mm goal noise, the test gel pad);
 4. docs/results/<task>_<profile>.md (the table beside the paper's numbers) and a bar chart.
+
+A recipe (`vital.eval.grid_recipes`) says what the demos, the pretraining and the cells get beyond
+the profile; a grid of any recipe but ``profile`` has its own files, <task>_<profile>_<recipe>.*.
 
 Each evaluated cell's record (summary and per-trial records) goes into docs/results/<task>_<profile>.json
 as soon as it is measured. That file is committed, so the grid resumes from it on any machine: an
@@ -35,6 +38,7 @@ from ..training.train import train
 from .claims import PAPER, PAPER_STRAIN_CHANGE, claims_table, signed_percent
 from .curves import RolloutCheck, read_curve
 from .evaluate import evaluate
+from .grid_recipes import DEFAULT_GRID_RECIPE, grid_recipe
 
 POLICIES = ("act", "diffusion")
 INITS = ("random", "vital")
@@ -66,10 +70,18 @@ def cells(policies=POLICIES, modalities=MODALITIES, inits=INITS) -> list[Cell]:
 
 def ensure_demos(bags: Path, task: str, episodes: int, log=print, **collect_options) -> Path:
     """<bags>/<task> with at least ``episodes`` finished bags: missing seeds 0, 1, ... are collected
-    (``collect_options``: `vital.io.collect.collect`'s cameras, dart_noise, workers, ...)."""
+    (``collect_options``: `vital.io.collect.collect`'s cameras, dart_noise, workers, ...). With
+    ``dart_noise`` given, bags found there that were collected with other noise are refused."""
     folder = Path(bags) / task
-    have = {int(bagfiles.read_metadata(p).get("custom_data", {}).get("seed", -1))
-            for p in bagfiles.scan(folder)["finished"]} if folder.is_dir() else set()
+    found = [bagfiles.read_metadata(p).get("custom_data", {}) for p in bagfiles.scan(folder)["finished"]] \
+        if folder.is_dir() else []
+    if "dart_noise" in collect_options:
+        asked = float(collect_options["dart_noise"])
+        other = sorted({float(c.get("dart_noise", 0.0)) for c in found} - {asked})
+        if other:
+            raise ValueError(f"{folder}: demos collected with DART noise {', '.join(f'{x:g}' for x in other)} m "
+                             f"where {asked:g} m is asked for; give another bags folder")
+    have = {int(c.get("seed", -1)) for c in found}
     missing, seed = [], 0
     while len(have) + len(missing) < episodes:
         if seed not in have:
@@ -90,8 +102,8 @@ def ensure_demos(bags: Path, task: str, episodes: int, log=print, **collect_opti
     return folder
 
 
-def default_runs(task: str, profile: str) -> Path:
-    return Path(f"runs/reproduce/{task}_{profile}")
+def default_runs(task: str, profile: str, recipe: str = DEFAULT_GRID_RECIPE) -> Path:
+    return Path("runs/reproduce") / grid_recipe(recipe).files(task, profile)
 
 
 def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | None = None,
@@ -99,17 +111,21 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
               pad: str = "test", max_steps: int = 300, workers: int = 2, grid: list[Cell] | None = None,
               pretrain_overrides: list[str] | None = None, train_overrides: list[str] | None = None,
               cache_dir: Path | None = None, video: bool = True, command: str = "", log=print,
-              device: str = "auto", eval_every: int | None = None, eval_trials: int = 10) -> dict:
-    """Run (or resume) the grid; returns {cell name: evaluation record} of the grid's cells.
-    With ``video`` the first trial of each cell is filmed to <runs>/videos/<cell>/.
+              device: str = "auto", eval_every: int | None = None, eval_trials: int = 10,
+              recipe: str = DEFAULT_GRID_RECIPE) -> dict:
+    """Run (or resume) the grid of ``recipe``; returns {cell name: evaluation record} of the grid's
+    cells. With ``video`` the first trial of each cell is filmed to <runs>/videos/<cell>/. The
+    overrides given are applied after the recipe's.
 
-    Each cell's training is rolled out every ``eval_every`` steps (None: a quarter of its steps; 0:
-    never, keeping the lowest validation loss) with ``eval_trials`` trials on the curve's own seeds
-    (`vital.eval.curves`, 5000..), and the checkpoint with the highest rollout success is the one
-    evaluated on the protocol's seeds (1000..); the curve goes into the cell's record."""
-    runs = Path(runs or default_runs(task, profile))
+    Each cell's training is rolled out every ``eval_every`` steps (None: the recipe's number of
+    checks spread over its steps; 0: never, keeping the lowest validation loss) with ``eval_trials``
+    trials on the curve's own seeds (`vital.eval.curves`, 5000..), and the checkpoint with the
+    highest rollout success is the one evaluated on the protocol's seeds (1000..); the curve goes
+    into the cell's record."""
+    chosen = grid_recipe(recipe)
+    runs = Path(runs or default_runs(task, profile, recipe))
     grid = cells() if grid is None else grid
-    store_path = Path(docs) / f"{task}_{profile}.json"
+    store_path = Path(docs) / f"{chosen.files(task, profile)}.json"
     store = load_store(store_path)
     protocol = {"task": task, "trials": trials, "noise": noise, "pad": pad, "max_steps": max_steps}
     todo = [cell for cell in grid if store["cells"].get(cell.name, {}).get("protocol") != protocol]
@@ -118,10 +134,11 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
             log(f"{cell.name}: evaluated already ({store_path}), skipped")
     if todo:
         runs.mkdir(parents=True, exist_ok=True)
-        folder = ensure_demos(bags, task, episodes, log)
+        folder = ensure_demos(bags, task, episodes, log, **chosen.collect)
         encoders, pretraining = runs / "encoders.pt", None
         if any(cell.init == "vital" for cell in todo):
-            pretraining = _pretrained(folder, profile, pretrain_overrides, encoders, cache_dir, log, device)
+            pretraining = _pretrained(folder, profile, [*chosen.pretrain, *(pretrain_overrides or [])], encoders,
+                                      cache_dir, log, device)
             stored = store["pretraining"]
             if stored and _outcome(stored) != _outcome(pretraining):
                 log(f"warning: these encoders (retrieval top-1 {pretraining['retrieval_top1_after']:.4f}, val loss "
@@ -131,8 +148,8 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
         for cell in todo:
             checkpoint = runs / f"{cell.name}.pt"
             config = train_config(cell.policy, profile, cell.modality, encoders if cell.init == "vital" else None,
-                                  overrides_for(cell.policy, train_overrides))
-            every = max(1, config.steps // 4) if eval_every is None else eval_every
+                                  overrides_for(cell.policy, [*chosen.train_overrides(task), *(train_overrides or [])]))
+            every = max(1, config.steps // chosen.checks) if eval_every is None else eval_every
             check = (RolloutCheck(task=task, every=every, trials=eval_trials, noise=noise, pad=pad,
                                   max_steps=max_steps, workers=workers) if every else None)
             metrics = train(cell.policy, folder, config, checkpoint, cache_dir=cache_dir, log=log, device=device,
@@ -143,12 +160,12 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
                               device=device)
             curve = ([_strict(asdict(point)) for point in read_curve(curve_paths(checkpoint)[0])]
                      if check else None)
-            result.update(protocol=protocol, cell=cell.__dict__, train=_strict(metrics),
+            result.update(protocol=protocol, cell=cell.__dict__, recipe=chosen.name, train=_strict(metrics),
                           encoders=pretraining if cell.init == "vital" else None, command=command,
                           curve=curve, curve_protocol=check.protocol() if check else None)
             _record(store_path, cell.name, result)
-            write_report(task, profile, docs, command, runs)
-    write_report(task, profile, docs, command, runs)
+            write_report(task, profile, docs, command, runs, recipe)
+    write_report(task, profile, docs, command, runs, recipe)
     stored = load_store(store_path)["cells"]
     return {cell.name: stored[cell.name] for cell in grid}
 
@@ -202,8 +219,8 @@ def _record(path: Path, cell: str, result: dict) -> None:
     partial.replace(path)  # a run killed mid-write leaves the last complete record
 
 
-def load_results(docs: Path, task: str, profile: str) -> dict[str, dict]:
-    return load_store(Path(docs) / f"{task}_{profile}.json")["cells"]
+def load_results(docs: Path, task: str, profile: str, recipe: str = DEFAULT_GRID_RECIPE) -> dict[str, dict]:
+    return load_store(Path(docs) / f"{grid_recipe(recipe).files(task, profile)}.json")["cells"]
 
 
 def overrides_for(policy: str, overrides: list[str] | None) -> list[str]:
@@ -292,18 +309,22 @@ def bar_chart(task: str, results: dict[str, dict], path: Path) -> None:
     plt.close(fig)
 
 
-def write_report(task: str, profile: str, docs: Path, command: str = "", runs: Path | None = None) -> Path:
-    """docs/<task>_<profile>.md and .png from the evaluated cells in docs/<task>_<profile>.json."""
+def write_report(task: str, profile: str, docs: Path, command: str = "", runs: Path | None = None,
+                 recipe: str = DEFAULT_GRID_RECIPE) -> Path:
+    """docs/<name>.md and .png from the evaluated cells in docs/<name>.json, <name> being
+    <task>_<profile> or, for a recipe other than ``profile``, <task>_<profile>_<recipe>."""
     docs = Path(docs)
-    name = f"{task}_{profile}"
+    chosen = grid_recipe(recipe)
+    name = chosen.files(task, profile)
     store = load_store(docs / f"{name}.json")
     results, pretraining = store["cells"], store["pretraining"]
     docs.mkdir(parents=True, exist_ok=True)
     bar_chart(task, results, docs / f"{name}.png")
     any_result = next(iter(results.values()), {})
     protocol = any_result.get("protocol", {})
-    text = [f"# {task}, {profile} profile: the paper's grid in simulation", "",
-            "Written by `vital reproduce`; every figure below is measured by it (none is typed in).", ""]
+    text = [f"# {task}, {profile} profile, recipe {recipe}: the paper's grid in simulation", "",
+            "Written by `vital reproduce`; every figure below is measured by it (none is typed in).", "",
+            f"Recipe {chosen.describe(task)} (`--recipe {recipe}`, vital/eval/grid_recipes.py).", ""]
     # the runs that evaluated these cells: a grid resumed with other cell choices has several
     commands = sorted({r["command"] for r in results.values() if r.get("command")})
     if not commands and command:
@@ -337,7 +358,7 @@ def write_report(task: str, profile: str, docs: Path, command: str = "", runs: P
                     f"{r['mean_episode_length']:.0f} steps, failures: {reasons}; trials that reached: {reached}; "
                     f"best validation loss {train.get('best_val_loss', float('nan')):.4f} at step {train.get('best_step')}"
                     + (f"; encoders' retrieval top-1 {encoders['retrieval_top1_after']:.3f}" if encoders else ""))
-    runs = runs or default_runs(task, profile)
+    runs = runs or default_runs(task, profile, recipe)
     text += ["", f"Videos of each cell's first trial (six cameras and the GelSight preview): `{runs}/videos/` "
              "(not committed; `vital eval --policy <cell>.pt --video DIR --video-seeds S` films any trial)."]
     path = docs / f"{name}.md"

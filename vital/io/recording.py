@@ -26,13 +26,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from sim_bridge import LabConfig
+
 from . import bags
 from . import topics as t
 
 #: rmw's value for "this middleware does not number its messages"
 SEQUENCE_UNSUPPORTED = 2**64 - 1
 QUEUE_SECONDS = 5.0   # the queue holds this much of every recorded stream at its rate
-STEP_HZ = 10.0        # the rate of every stream that is not latched (the sim's steps)
+STEP_HZ = float(LabConfig.control_hz)  # the rate of every stream that is not latched (the sim's steps)
 
 
 def _libc_malloc_trim():

@@ -209,7 +209,7 @@ def validate(policy: Policy, episodes: list[Episode], picks, config, chunk: int 
 
 
 def setup(policy_name: str, bags: Path, config, cache_dir: Path | None = None,
-          device: torch.device = torch.device("cpu"), progress: bool = False):
+          device: torch.device = torch.device("cpu"), progress: bool = False, log=print):
     """(policy on ``device``, optimiser, train episodes, validation episodes) of a fresh training run;
     with ``config.cache_features`` the episodes carry their frozen encoders' features."""
     episodes = load_episodes(bags, Preprocessing.of(config), cache_dir)
@@ -223,7 +223,7 @@ def setup(policy_name: str, bags: Path, config, cache_dir: Path | None = None,
     policy.freeze_encoders()
     policy.to(device)
     if uses_cached_features(config):
-        attach_features(policy, train_eps + val_eps, cache_dir, progress=progress)
+        attach_features(policy, train_eps + val_eps, cache_dir, progress=progress, log=log)
         if config.standardize_features:
             policy.set_feature_stats(feature_stats(train_eps))
     # fused: on a CPU, AdamW's default loop over tensors takes nearly as long as the backward pass
@@ -299,7 +299,8 @@ def train(policy_name: str, bags: Path, config, out: Path, cache_dir: Path | Non
     writable_folder(Path(out).parent, "the checkpoint's folder")  # before the hours of training that end there
     dist = Distributed.start_run(config, "batch_size", out, device)
     device, out, main = dist.device, Path(out), dist.rank == 0
-    policy, optimiser, train_eps, val_eps = setup(policy_name, bags, config, cache_dir, device, progress=progress and main)
+    policy, optimiser, train_eps, val_eps = setup(policy_name, bags, config, cache_dir, device, progress=progress and main,
+                                                   log=log)
     log(f"training {cls.name} ({config.modality}, encoders: {config.encoders or 'random'}) on "
         f"{len(train_eps)} demonstrations, validating on {len(val_eps)}, on {device}"
         + (f" with DDP x {dist.world}" if dist.active else ""))

@@ -1,0 +1,75 @@
+"""The recipes `vital reproduce --recipe` runs the paper's grid with: what the demos, the pretraining
+and each policy's cells get beyond the profile's settings, per task.
+
+- ``profile``: the profile as it stands (the grids of docs/results/<task>_cpu.* were run with it:
+  the cpu profile's 3000 steps of batch 8, encoders fine-tuned, demos without corrective noise).
+- ``frozen``: issue 22's recipe (docs/results/recipe.md), the one measured to reach the paper's
+  success rates on this machine: DART demos (2.5 mm of corrective noise on the executed goals), the
+  encoders frozen and their features cached, longer training on a cosine schedule. ACT on usb_plug
+  pools layer4 globally; ACT on the stacking tasks reads 32 learned keypoints per camera from
+  layer1; Diffusion Policy keeps an EMA of its weights and, on the stacking tasks, denoises goals
+  relative to the EE. Random and VITaL encoders are frozen alike, so each pair of cells gets the same
+  compute; the paper fine-tunes both, so here pretraining's gain is what the features carry.
+
+Files: a grid of recipe R is docs/results/<task>_<profile>_<R>.json (.md, .png), its runs under
+runs/reproduce/<task>_<profile>_<R>; the ``profile`` recipe keeps the names without the suffix.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+STACKING_TASKS = ("cube_stack", "rect_stack")
+
+
+@dataclass(frozen=True)
+class GridRecipe:
+    """One way of running the grid. Overrides are `key=value` of the profile's configs; train ones
+    may be `act:key=value` or `diffusion:key=value` (`vital.eval.reproduce.overrides_for`)."""
+
+    name: str
+    summary: str
+    collect: dict = field(default_factory=dict)      # `vital.io.collect.collect` options of the demos
+    pretrain: tuple[str, ...] = ()
+    train: tuple[str, ...] = ()                      # every task
+    train_by_task: dict = field(default_factory=dict)  # task -> more train overrides
+    checks: int = 4                                  # rollout checks per cell's training (at steps/checks, ...)
+
+    def train_overrides(self, task: str) -> list[str]:
+        return [*self.train, *self.train_by_task.get(task, ())]
+
+    def files(self, task: str, profile: str) -> str:
+        """The stem of the grid's record, report and chart (and of its default runs folder)."""
+        return f"{task}_{profile}" if self.name == "profile" else f"{task}_{profile}_{self.name}"
+
+    def describe(self, task: str) -> str:
+        parts = [f"{self.name}: {self.summary}"]
+        if self.collect:
+            parts.append("demos: " + ", ".join(f"{k}={v}" for k, v in self.collect.items()))
+        if self.pretrain:
+            parts.append("pretraining: " + " ".join(self.pretrain))
+        if self.train_overrides(task):
+            parts.append("training: " + " ".join(self.train_overrides(task)))
+        return "; ".join(parts)
+
+
+GRID_RECIPES = {
+    "profile": GridRecipe("profile", "the profile's own settings"),
+    "frozen": GridRecipe(
+        "frozen", "issue 22's recipe: DART demos, frozen encoders with cached features, longer training",
+        collect={"dart_noise": 0.0025},
+        train=("cache_features=true", "val_every=1000",
+               "act:steps=8000", "act:lr=3e-4", "act:lr_schedule=cosine", "act:warmup_steps=500",
+               "diffusion:steps=10000", "diffusion:ema_decay=0.999"),
+        train_by_task={task: ("act:keypoints=32", "act:keypoint_layer=1", "act:ensemble_k=0.01",
+                              "diffusion:relative_actions=true") for task in STACKING_TASKS},
+        checks=2),
+}
+DEFAULT_GRID_RECIPE = "profile"
+
+
+def grid_recipe(name: str) -> GridRecipe:
+    try:
+        return GRID_RECIPES[name]
+    except KeyError:
+        raise ValueError(f"unknown grid recipe {name!r}; valid: {', '.join(GRID_RECIPES)}") from None
