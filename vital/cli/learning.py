@@ -294,7 +294,7 @@ def add_commands(sub, bench_sub) -> None:
     rep.add_argument("--noise", type=float, default=0.0025)
     rep.add_argument("--pad", choices=["train", "test"], default="test")
     rep.add_argument("--max-steps", type=int, default=300)
-    rep.add_argument("--workers", type=int, default=2, help="evaluation worker processes")
+    rep.add_argument("--workers", type=int, default=2, help="collection and evaluation worker processes (default: 2)")
     rep.add_argument("--pretrain-set", action="append", metavar="KEY=VALUE", help="override a pretraining value")
     rep.add_argument("--train-set", action="append", metavar="KEY=VALUE",
                      help="override a policy value in every cell; act:KEY=VALUE or diffusion:KEY=VALUE for one policy")
@@ -303,7 +303,8 @@ def add_commands(sub, bench_sub) -> None:
     rep.add_argument("--cache")
     rep.add_argument("--eval-every", type=int, metavar="N",
                      help="rollout checks every N training steps, the kept checkpoint being the most successful "
-                     "(default: a quarter of the steps; 0: none, keep the lowest validation loss)")
+                     "(default: the recipe's checks spread over the steps, 4 for profile, 2 for frozen; "
+                     "0: none, keep the lowest validation loss)")
     rep.add_argument("--eval-trials", type=int, default=10, metavar="K", help="trials per rollout check (default: 10)")
     add_device(rep)
     rep.set_defaults(func=_cmd_reproduce, trains=True)

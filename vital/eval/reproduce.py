@@ -3,7 +3,7 @@
     vital reproduce --task usb_plug --profile cpu [--recipe frozen]
 
 1. demos: reuses the finished bags under <bags>/<task>, collecting seeds 0, 1, ... that are
-   missing until there are ``--episodes`` (100);
+   missing until there are ``--episodes`` (100), in ``--workers`` processes;
 2. VITaL pretraining of the encoders on them (<runs>/encoders.pt);
 3. one cell per (policy, modality, encoders): ACT and Diffusion Policy x vision / visuotactile /
    tactile x random / VITaL initialisation, trained (<runs>/<cell>.pt) and evaluated with the
@@ -134,7 +134,7 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
             log(f"{cell.name}: evaluated already ({store_path}), skipped")
     if todo:
         runs.mkdir(parents=True, exist_ok=True)
-        folder = ensure_demos(bags, task, episodes, log, **chosen.collect)
+        folder = ensure_demos(bags, task, episodes, log, **{"workers": workers, **chosen.collect})
         encoders, pretraining = runs / "encoders.pt", None
         if any(cell.init == "vital" for cell in todo):
             pretraining = _pretrained(folder, profile, [*chosen.pretrain, *(pretrain_overrides or [])], encoders,
