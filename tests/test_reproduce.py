@@ -61,6 +61,9 @@ def test_tiny_grid_end_to_end_then_resumes(small_bags, tmp_path):
     assert "trials that reached: lifted" in report
     assert "Recipe profile: the profile's own settings" in report
     assert all(result["recipe"] == "profile" for result in results.values())
+    assert all(result["seconds"]["train"] > 0 and result["seconds"]["evaluate"] > 0 for result in results.values())
+    assert report.count("; wall clock: training ") == len(grid)
+    assert f"Wall clock of the {len(grid)} timed cells (of {len(grid)})" in report
 
     # the finished encoders as another machine would have timed them: the same encoders (checked below)
     metrics_path = runs / "metrics.json"

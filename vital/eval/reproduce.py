@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -152,8 +153,10 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
             every = max(1, config.steps // chosen.checks) if eval_every is None else eval_every
             check = (RolloutCheck(task=task, every=every, trials=eval_trials, noise=noise, pad=pad,
                                   max_steps=max_steps, workers=workers) if every else None)
+            started = time.monotonic()
             metrics = train(cell.policy, folder, config, checkpoint, cache_dir=cache_dir, log=log, device=device,
                             rollouts=check)
+            trained = time.monotonic()
             log(f"{cell.name}: evaluating {trials} trials")
             result = evaluate(checkpoint, task, trials=trials, noise=noise, pad=pad, max_steps=max_steps,
                               workers=workers, video_dir=runs / "videos" / cell.name if video else None,
@@ -162,7 +165,9 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
                      if check else None)
             result.update(protocol=protocol, cell=cell.__dict__, recipe=chosen.name, train=_strict(metrics),
                           encoders=pretraining if cell.init == "vital" else None, command=command,
-                          curve=curve, curve_protocol=check.protocol() if check else None)
+                          curve=curve, curve_protocol=check.protocol() if check else None,
+                          # this run's wall clock: a training resumed from its resume file counts only its rest
+                          seconds={"train": round(trained - started, 1), "evaluate": round(time.monotonic() - trained, 1)})
             _record(store_path, cell.name, result)
             write_report(task, profile, docs, command, runs, recipe)
     write_report(task, profile, docs, command, runs, recipe)
@@ -309,6 +314,11 @@ def bar_chart(task: str, results: dict[str, dict], path: Path) -> None:
     plt.close(fig)
 
 
+def _minutes(seconds: float) -> str:
+    whole = round(seconds)
+    return f"{whole // 60} min {whole % 60} s"
+
+
 def write_report(task: str, profile: str, docs: Path, command: str = "", runs: Path | None = None,
                  recipe: str = DEFAULT_GRID_RECIPE) -> Path:
     """docs/<name>.md and .png from the evaluated cells in docs/<name>.json, <name> being
@@ -357,7 +367,14 @@ def write_report(task: str, profile: str, docs: Path, command: str = "", runs: P
         text.append(f"- `{cell_name}`: {r['success_rate'] * r['trials']:.0f}/{r['trials']}, mean length "
                     f"{r['mean_episode_length']:.0f} steps, failures: {reasons}; trials that reached: {reached}; "
                     f"best validation loss {train.get('best_val_loss', float('nan')):.4f} at step {train.get('best_step')}"
-                    + (f"; encoders' retrieval top-1 {encoders['retrieval_top1_after']:.3f}" if encoders else ""))
+                    + (f"; encoders' retrieval top-1 {encoders['retrieval_top1_after']:.3f}" if encoders else "")
+                    + (f"; wall clock: training {_minutes(r['seconds']['train'])} (loading and rollout checks "
+                       f"included), evaluation {_minutes(r['seconds']['evaluate'])}" if r.get("seconds") else ""))
+    timed = [r["seconds"] for r in results.values() if r.get("seconds")]
+    if timed:
+        text += ["", f"Wall clock of the {len(timed)} timed cells (of {len(results)}), on the machine that ran them: "
+                 f"training {_minutes(sum(t['train'] for t in timed))}, evaluation "
+                 f"{_minutes(sum(t['evaluate'] for t in timed))}; demos and pretraining not included."]
     runs = runs or default_runs(task, profile, recipe)
     text += ["", f"Videos of each cell's first trial (six cameras and the GelSight preview): `{runs}/videos/` "
              "(not committed; `vital eval --policy <cell>.pt --video DIR --video-seeds S` films any trial)."]
