@@ -10,8 +10,8 @@ Training has the machine to itself, and there the short spins pay: see `train_al
 numpy's OpenBLAS runs one thread per process for the same reason, unless the environment says
 otherwise: our numpy matrices are small (the GelSight's 240 x 320 strain map interpolated from its
 markers, the controller's Jacobians), and OpenBLAS's worker threads, which spin after each call,
-made the GelSight map 2.4x slower beside a training run (25.3 against 10.5 ms a frame,
-docs/reliability.md). Torch's own matrix work is not affected. Like the wait policy, it must be set
+made the GelSight map over twice as slow beside a busy process (`vital bench gelsight --all-cores`
+beside a busy loop: 11.1-11.8 against 4.6-4.8 ms a frame; docs/reliability.md, Soak). Torch's own matrix work is not affected. Like the wait policy, it must be set
 before numpy is first imported.
 """
 

@@ -8,7 +8,7 @@ import json
 import sys
 from pathlib import Path
 
-from ..eval.grid_recipes import DEFAULT_GRID_RECIPE, GRID_RECIPES
+from ..eval.grid_recipes import DEFAULT_GRID_RECIPE, GRID_RECIPES, grid_recipe
 from .common import add_device, first_process, print_json, task_name
 
 
@@ -140,7 +140,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
     split = lambda text: [x for x in text.split(",") if x]  # noqa: E731
     grid = cells(split(args.policies), split(args.modalities), split(args.encoders))
-    recipe = GRID_RECIPES[args.recipe]
+    recipe = grid_recipe(args.recipe)
     command = "vital " + " ".join(shlex.quote(a) for a in sys.argv[1:] if a != "--report-only")
     if args.report_only:
         runs = Path(args.runs) if args.runs else default_runs(args.task, args.profile, args.recipe)
