@@ -88,17 +88,71 @@ def test_a_node_told_to_stop_while_it_imports_exits_0_without_a_traceback():
     assert proc.returncode == 0 and "Traceback" not in out and "KeyboardInterrupt" not in out, out
 
 
+def test_a_burst_of_stop_signals_ends_a_node_cleanly(tmp_path):
+    """Under `vital bringup` Ctrl-C reaches a node twice at once (from the terminal's process group
+    and from bringup): the second signal's handler ran inside the first and waited for ever on the
+    lock of the threading.Event the first was setting (recorder_node killed by bringup, stacks in
+    docs/reliability.md). Here SIGINT and SIGTERM come as fast as they can be sent while the node
+    spins, stops and spends a second releasing its own resources (a recorder closing its bag):
+    the node exits 0, without a traceback."""
+    script = tmp_path / "burst.py"
+    script.write_text("""
+import time
+from vital_nodes import ros
+
+class Spinning(ros.LabNode):
+    def __init__(self):
+        super().__init__("burst_of_signals")
+        self.create_timer(0.05, lambda: print("spinning", flush=True))
+
+    def destroy_node(self):
+        time.sleep(1.0)
+        print("own resources released", flush=True)
+        super().destroy_node()
+
+raise SystemExit(ros.run(Spinning))
+""")
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines: list[str] = [proc.stdout.readline()]
+    assert lines[0].strip() == "spinning"
+    reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
+    reader.start()
+    signals, sent, t0 = (signal.SIGINT, signal.SIGTERM), 0, time.monotonic()
+    while "own resources released\n" not in lines and time.monotonic() - t0 < 20 and proc.poll() is None:
+        proc.send_signal(signals[sent % 2])
+        sent += 1
+    try:
+        proc.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+    reader.join(10)
+    out = "".join(lines)
+    assert proc.returncode == 0 and "own resources released" in out, (sent, proc.returncode, out[-2000:])
+    assert "Traceback" not in out and "Error" not in out, out[-2000:]
+
+
+def test_bench_shutdown_graph_stops_the_whole_graph_at_once_and_reports_each_node():
+    done = subprocess.run([sys.executable, "-m", "vital_nodes.cli", "bench", "shutdown", "--graph", "--cycles", "1"],
+                          capture_output=True, text=True, timeout=300)
+    report = json.loads(done.stdout)["graph"]
+    assert report["cycles"] == 1 and sum(report["node_outcomes"].values()) == 5, report  # sim, cameras, gelsight, teleop, recorder
+    assert done.returncode == (0 if report["clean_cycles"] == 1 else 1), done.stderr
+    assert report["node_outcomes"].get("clean", 0) + report["node_outcomes"].get("ended by the teardown timer", 0) == 5, report
+
+
 def test_a_node_whose_rclpy_teardown_hangs_ends_itself_once_its_own_resources_are_released(tmp_path):
-    """rclpy's deletion of the DDS participant has hung sim_node for good after SIGINT (seen in make
-    test, stack in docs/reliability.md); LabNode then ends the process, exit 1 with its stacks,
-    TEARDOWN_S later. Here rclpy's teardown is made to hang for good."""
+    """rclpy's deletion of the DDS participant has blocked after SIGINT, in C with the GIL held
+    (stacks in docs/reliability.md); LabNode then prints every thread's stack TEARDOWN_S later and
+    ends the process with status 0, its own stop being complete. Here rclpy's teardown is made to
+    block in C with the GIL held (a PyDLL call keeps it), so no Python thread could end it."""
     script = tmp_path / "stuck.py"
     script.write_text("""
-import threading
+import ctypes
 import rclpy.node
 from vital_nodes import ros
 
-rclpy.node.Node.destroy_node = lambda self: threading.Event().wait()  # a teardown that never returns
+rclpy.node.Node.destroy_node = lambda self: ctypes.PyDLL(None).sleep(3600)  # stuck in C, GIL held
 
 class Released(ros.LabNode):
     def __init__(self):
@@ -113,7 +167,7 @@ raise SystemExit(ros.run(Released))
 """)
     started = time.monotonic()
     done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=60)
-    assert done.returncode == 1, done.stderr
+    assert done.returncode == 0, done.stderr
     assert "own resources released" in done.stdout
     assert "Timeout (0:00:03)!" in done.stderr and "destroy_node" in done.stderr  # the stacks, for the next one
     assert time.monotonic() - started < 40

@@ -3,15 +3,39 @@
 import os
 import signal
 import sys
-import threading
 from pathlib import Path
 
+
+class StopFlag:
+    """A stop request, set from a signal handler that cannot block or nest.
+
+    Not a threading.Event: its ``set`` takes a lock, and a second signal arriving while the first
+    handler holds it (Ctrl-C reaches a node both from the terminal and from `vital bringup`) ran a
+    second handler inside the first, on the same thread, which then waited on that lock for ever.
+    Nor any Python function: Python runs a pending signal's handler at the next bytecode boundary,
+    also inside a handler, so a burst of signals nests one handler in another up to the recursion
+    limit. The handler is therefore ``on_signal``, a dict's C ``__setitem__`` (signum -> frame),
+    which runs no bytecode; the request is the dict being non-empty.
+    """
+
+    def __init__(self) -> None:
+        self._requests: dict = {}
+        self.on_signal = self._requests.__setitem__  # called as handler(signum, frame)
+
+    def set(self) -> None:
+        self._requests[0] = None
+
+    def clear(self) -> None:
+        self._requests.clear()
+
+    def is_set(self) -> bool:
+        return bool(self._requests)
+
+
 #: set by SIGINT / SIGTERM to a node process; `vital_nodes.ros.run` stops on it
-STOP = threading.Event()
-
-
-def request_stop(*_) -> None:
-    STOP.set()
+STOP = StopFlag()
+#: the SIGINT / SIGTERM handler of a node process
+request_stop = STOP.on_signal
 
 
 #: the modules that are nodes (``python -m vital_nodes.<node>``)

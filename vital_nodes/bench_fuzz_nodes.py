@@ -46,7 +46,7 @@ from vital.io import messages as msg
 from vital.io import topics as t
 
 from .bringup import NodeSpec
-from .ros import SpunNode, raw_publisher, raw_subscription
+from .ros import SpunNode, raw_publisher, raw_subscription, teardown_timed_out
 
 JSON_TOPICS = (t.GROUND_TRUTH, t.RECORDER_STATUS)
 CAMERAS = ("wrist", "front")
@@ -426,7 +426,8 @@ def bench_fuzz_nodes(messages: int = 200, seed: int = 0, policy: str | None = No
     report["nodes"] = {}
     for n, f in logs.items():
         f.seek(0)
-        report["nodes"][n] = read_bad_input(f.read())
+        log = f.read()
+        report["nodes"][n] = {**read_bad_input(log), "ended_by_teardown_timer": teardown_timed_out(log)}
         f.close()
     report["findings"] = [f"{n}: {k}" for n, r in report["nodes"].items() for k in r["by_kind"]
                           if re.search(r" [A-Z]\w*(Error|Exception)$", k)]

@@ -6,6 +6,12 @@ chunk), sends SIGINT and times its exit. A node still running ``hang_s`` after t
 hang: it is sent SIGUSR1 (vital_nodes.ros.run prints every thread's stack), then killed, and the
 stacks are kept in the report. The nodes that read the sim (cameras, GelSight, recorder) run
 beside a sim_node and a scripted teleop_node started once; sim_node itself is cycled alone.
+
+``--graph`` instead stops the whole `vital bringup` graph at once, again and again: every node
+started (small images, recording), the episode's bag begun, a random 0.5-2.5 s more, then one
+SIGINT to every node at the same moment, as a launch file's shutdown sends them, and each node's
+exit timed. Nodes stopping together is what stalls Fast DDS's participant deletion
+(docs/reliability.md), so this counts the cycles where LabNode's teardown timer had to end one.
 """
 
 from __future__ import annotations
@@ -15,11 +21,13 @@ import signal
 import subprocess
 import tempfile
 import time
+from pathlib import Path
 
 from vital.io import topics as t
 
 from .bench_graph import _percentiles
-from .bringup import NodeSpec
+from .bringup import BringupConfig, NodeSpec, node_specs
+from .ros import teardown_timed_out
 
 #: node -> parameters it is cycled with (small images: the load is the lab's, the signal is the test)
 NODES = {
@@ -62,6 +70,8 @@ def _cycle(probe, name: str, params: dict, hang_s: float, rng: random.Random, in
     exit_s = time.monotonic() - sent
     if proc.returncode != 0:
         return {"outcome": f"exit {proc.returncode}", **timing, "exit_s": exit_s, "log": log[-2000:]}
+    if teardown_timed_out(log):  # rclpy's part stuck: ended by LabNode's timer, stacks kept
+        return {"outcome": "ended by the teardown timer", **timing, "exit_s": exit_s, "log": log[-6000:]}
     return {"outcome": "clean", **timing, "exit_s": exit_s}
 
 
@@ -106,3 +116,68 @@ def bench_shutdown(cycles: int = 50, nodes=tuple(NODES), hang_s: float = 5.0, se
         probe.destroy_node()
         rclpy.shutdown(context=context)
     return report
+
+
+def _graph_cycle(index: int, out: str, height: int, width: int, hang_s: float, rng: random.Random) -> dict:
+    cfg = BringupConfig(task="usb_plug", record=True, out=f"{out}/cycle_{index}", height=height, width=width,
+                        camera_processes=1)
+    Path(cfg.out).mkdir(parents=True)
+    logs = {name: open(Path(cfg.out) / f"{name}.log", "w+") for name in node_specs(cfg)}  # a pipe could fill
+    procs = {name: subprocess.Popen(spec.command(), stdin=subprocess.DEVNULL, stdout=logs[name],
+                                    stderr=subprocess.STDOUT) for name, spec in node_specs(cfg).items()}
+
+    def log_of(name: str) -> str:
+        logs[name].seek(0)
+        return logs[name].read()
+    episode = Path(cfg.out) / cfg.task / "episode_0000"
+    deadline = time.monotonic() + 120
+    while not (episode.is_dir() and any(episode.glob("*.mcap"))):
+        if time.monotonic() > deadline or any(p.poll() is not None for p in procs.values()):
+            for p in procs.values():
+                p.kill()
+            return {"outcome": "did not come up", "exits": {name: p.wait() for name, p in procs.items()},
+                    "logs": {name: log_of(name)[-2000:] for name in procs}}
+        time.sleep(0.2)
+    time.sleep(rng.uniform(0.5, 2.5))
+    for p in procs.values():
+        p.send_signal(signal.SIGINT)
+    sent = time.monotonic()
+    nodes = {}
+    for name, p in procs.items():
+        try:
+            p.wait(timeout=max(0.0, sent + hang_s - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.send_signal(signal.SIGUSR1)
+            time.sleep(2.0)
+            p.kill()
+            p.wait()
+            nodes[name] = {"outcome": "hang", "log": log_of(name)[-6000:]}
+            continue
+        log = log_of(name)
+        exit_s = round(time.monotonic() - sent, 2)  # an upper bound: nodes are waited for in turn
+        if p.returncode != 0:
+            nodes[name] = {"outcome": f"exit {p.returncode}", "exit_s": exit_s, "log": log[-2000:]}
+        elif teardown_timed_out(log):
+            nodes[name] = {"outcome": "ended by the teardown timer", "exit_s": exit_s, "log": log[-6000:]}
+        else:
+            nodes[name] = {"outcome": "clean", "exit_s": exit_s}
+    for f in logs.values():
+        f.close()
+    return {"outcome": "clean" if all(n["outcome"] == "clean" for n in nodes.values()) else "not clean",
+            "last_exit_s": max((n.get("exit_s", hang_s) for n in nodes.values()), default=0.0), "nodes": nodes}
+
+
+def bench_graph_shutdown(cycles: int = 50, hang_s: float = 5.0, seed: int = 0, height: int = 48,
+                         width: int = 64) -> dict:
+    """The ``--graph`` run described above; one JSON-able report."""
+    rng = random.Random(seed)
+    out = tempfile.mkdtemp(prefix="vital_graph_shutdown_")
+    results = [_graph_cycle(i, out, height, width, hang_s, rng) for i in range(cycles)]
+    outcomes: dict[str, int] = {}
+    for r in results:
+        for node in r.get("nodes", {}).values():
+            outcomes[node["outcome"]] = outcomes.get(node["outcome"], 0) + 1
+    return {"graph": {"cycles": cycles, "clean_cycles": sum(r["outcome"] == "clean" for r in results),
+                      "node_outcomes": outcomes, "image": f"{height}x{width}",
+                      "last_exit_s": _percentiles([r["last_exit_s"] for r in results if "last_exit_s" in r]),
+                      "failures": [r for r in results if r["outcome"] != "clean"][:3]}}

@@ -35,8 +35,12 @@ def _cmd_bench_vr(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_shutdown(args: argparse.Namespace) -> int:
-    from .bench_shutdown import bench_shutdown
+    from .bench_shutdown import bench_graph_shutdown, bench_shutdown
 
+    if args.graph:
+        report = bench_graph_shutdown(cycles=args.cycles, hang_s=args.hang_s, seed=args.seed)
+        print_json(report)
+        return 0 if report["graph"]["clean_cycles"] == args.cycles else 1
     report = bench_shutdown(cycles=args.cycles, nodes=args.nodes, hang_s=args.hang_s, seed=args.seed)
     print_json(report)
     return 1 if any(r["outcomes"].get("clean", 0) != r["cycles"] for r in report.values()) else 0
@@ -118,6 +122,8 @@ def add_commands(sub, bench_sub) -> None:
     down.add_argument("--nodes", nargs="+", choices=tuple(NODES), default=list(NODES))
     down.add_argument("--hang-s", type=float, default=5.0, help="a node still running this long after SIGINT hangs")
     down.add_argument("--seed", type=int, default=0, help="seed of the random run time before each signal")
+    down.add_argument("--graph", action="store_true", help="stop the whole bringup graph at once each cycle "
+                                                          "(one SIGINT to every node; --nodes is not used)")
     down.set_defaults(func=_cmd_bench_shutdown)
     fuzz = bench_sub.add_parser("fuzz-nodes", help="random, malformed and extreme messages (hypothesis) on every "
                                                    "topic the lab's nodes subscribe to: do they all live, and say so")

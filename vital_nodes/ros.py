@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ctypes
 import faulthandler
 import functools
 import importlib
@@ -76,20 +77,66 @@ class LabNode(Node):
 
     Every node here releases what it holds (the lab, a recording, the mirror) in its own
     ``destroy_node`` and then calls this one. rclpy's part, the DDS participant's deletion, has been
-    seen to block for good when several nodes stop at once (Fast DDS; stacks in docs/reliability.md).
-    In a node's own process (`run` arms it), with nothing of ours left to lose, faulthandler's timer
-    then ends the process ``TEARDOWN_S`` later with exit status 1 and every thread's stack on
-    stderr ("Timeout (0:00:03)!"), rather than leave it for a SIGKILL. Its timer is a C thread, not a
-    Python one: nothing of it is left for the interpreter to finalise.
+    seen to block when several nodes stop at once (Fast DDS, in rmw's destroy_participant; stacks
+    in docs/reliability.md), with the GIL held. In a node's own process (`run` arms it), with
+    nothing of ours left to lose, faulthandler's timer then prints every thread's stack on stderr
+    ("Timeout (0:00:03)!") ``TEARDOWN_S`` later, and a POSIX timer ends the process with status 0
+    just after: the node's own stop was complete, and a SIGKILL or an exit status of failure would
+    say otherwise. Both timers are C threads: no Python thread runs while the GIL is held.
     """
 
     TEARDOWN_S = 3.0  # within the 5 s `vital bringup` gives a node after SIGINT
     end_if_teardown_sticks = False
+    _exit_timer: ctypes.c_void_p | None = None
 
     def destroy_node(self) -> None:
         if self.end_if_teardown_sticks:
-            faulthandler.dump_traceback_later(self.TEARDOWN_S, exit=True)  # cancelled by run()
+            faulthandler.dump_traceback_later(self.TEARDOWN_S)  # both cancelled by run()
+            LabNode._exit_timer = _exit_process_after(self.TEARDOWN_S + 0.2)
         super().destroy_node()
+
+
+def teardown_timed_out(log: str) -> bool:
+    """Whether a node's log shows LabNode's teardown timer ending it (faulthandler's header)."""
+    return f"Timeout (0:00:{LabNode.TEARDOWN_S:02.0f})!" in log
+
+
+class _SigEvent(ctypes.Structure):
+    """Linux's struct sigevent (64 bytes) for SIGEV_THREAD: ``function(value)`` on a new thread."""
+
+    _fields_ = [("value", ctypes.c_void_p), ("signo", ctypes.c_int), ("notify", ctypes.c_int),
+                ("function", ctypes.c_void_p), ("attributes", ctypes.c_void_p), ("_pad", ctypes.c_char * 32)]
+
+
+class _TimeSpec(ctypes.Structure):
+    _fields_ = [("sec", ctypes.c_long), ("nsec", ctypes.c_long)]
+
+
+class _ITimerSpec(ctypes.Structure):
+    _fields_ = [("interval", _TimeSpec), ("value", _TimeSpec)]
+
+
+_LIBC = ctypes.CDLL(None, use_errno=True)
+_SIGEV_THREAD, _CLOCK_MONOTONIC = 2, 1
+
+
+def _exit_process_after(seconds: float) -> ctypes.c_void_p:
+    """A one-shot timer whose thread calls libc's ``_exit(0)`` itself: nothing of Python runs, so it
+    fires while the main thread is stuck in C with the GIL. ``_cancel_exit`` disarms it."""
+    event = _SigEvent(value=None, notify=_SIGEV_THREAD, function=ctypes.cast(_LIBC._exit, ctypes.c_void_p))
+    timer = ctypes.c_void_p()
+    if _LIBC.timer_create(_CLOCK_MONOTONIC, ctypes.byref(event), ctypes.byref(timer)) != 0:
+        raise OSError(ctypes.get_errno(), "timer_create for the teardown timer failed")
+    whole = int(seconds)
+    spec = _ITimerSpec(value=_TimeSpec(whole, int((seconds - whole) * 1e9)))
+    _LIBC.timer_settime(timer, 0, ctypes.byref(spec), None)
+    return timer
+
+
+def _cancel_exit() -> None:
+    if LabNode._exit_timer is not None:
+        _LIBC.timer_delete(LabNode._exit_timer)
+        LabNode._exit_timer = None
 
 
 class BadInput:
@@ -217,4 +264,5 @@ def run(node_class, args=None) -> int:
             node.destroy_node()  # nodes that hold resources release them in destroy_node
         rclpy.try_shutdown()
         faulthandler.cancel_dump_traceback_later()
+        _cancel_exit()
     return 0
