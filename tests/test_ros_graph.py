@@ -132,6 +132,18 @@ raise SystemExit(ros.run(Spinning))
     assert "Traceback" not in out and "Error" not in out, out[-2000:]
 
 
+def test_bench_shutdown_cycles_each_node_it_is_given_and_times_every_stop():
+    done = subprocess.run([sys.executable, "-m", "vital_nodes.cli", "bench", "shutdown", "--cycles", "2",
+                           "--nodes", "sim_node", "monitor_node"], capture_output=True, text=True, timeout=300)
+    report = json.loads(done.stdout)
+    assert set(report) == {"sim_node", "monitor_node"}, report
+    for name, node in report.items():
+        assert node["cycles"] == 2 and sum(node["outcomes"].values()) == 2, (name, node)
+        stopped = node["outcomes"].get("clean", 0) + node["outcomes"].get("ended by the teardown timer", 0)
+        assert stopped == 2 and node["max_exit_s"] > 0, (name, node)  # every stop timed; none hung or failed
+    assert done.returncode == (0 if all(n["outcomes"].get("clean") == 2 for n in report.values()) else 1), done.stderr
+
+
 def test_bench_shutdown_graph_stops_the_whole_graph_at_once_and_reports_each_node():
     done = subprocess.run([sys.executable, "-m", "vital_nodes.cli", "bench", "shutdown", "--graph", "--cycles", "1"],
                           capture_output=True, text=True, timeout=300)
@@ -141,16 +153,25 @@ def test_bench_shutdown_graph_stops_the_whole_graph_at_once_and_reports_each_nod
     assert report["node_outcomes"].get("clean", 0) + report["node_outcomes"].get("ended by the teardown timer", 0) == 5, report
 
 
-def test_a_node_whose_rclpy_teardown_hangs_ends_itself_once_its_own_resources_are_released(tmp_path):
+@pytest.mark.parametrize("posix_timers", [True, False], ids=["exit timer", "no POSIX timers"])
+def test_a_node_whose_rclpy_teardown_hangs_ends_itself_once_its_own_resources_are_released(tmp_path, posix_timers):
     """rclpy's deletion of the DDS participant has blocked after SIGINT, in C with the GIL held
     (stacks in docs/reliability.md); LabNode then prints every thread's stack TEARDOWN_S later and
     ends the process with status 0, its own stop being complete. Here rclpy's teardown is made to
-    block in C with the GIL held (a PyDLL call keeps it), so no Python thread could end it."""
+    block in C with the GIL held (a PyDLL call keeps it), so no Python thread could end it. Where
+    timer_create fails, faulthandler's own exit ends it instead, with status 1 and a warning."""
     script = tmp_path / "stuck.py"
     script.write_text("""
 import ctypes
+import sys
 import rclpy.node
 from vital_nodes import ros
+
+if sys.argv[1] == "False":
+    class NoTimers:
+        def timer_create(self, *args):
+            return -1
+    ros._LIBC = NoTimers()
 
 rclpy.node.Node.destroy_node = lambda self: ctypes.PyDLL(None).sleep(3600)  # stuck in C, GIL held
 
@@ -166,8 +187,9 @@ class Released(ros.LabNode):
 raise SystemExit(ros.run(Released))
 """)
     started = time.monotonic()
-    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=60)
-    assert done.returncode == 0, done.stderr
+    done = subprocess.run([sys.executable, str(script), str(posix_timers)], capture_output=True, text=True, timeout=60)
+    assert done.returncode == (0 if posix_timers else 1), done.stderr
+    assert ("teardown timer unavailable" in done.stderr) is not posix_timers, done.stderr
     assert "own resources released" in done.stdout
     assert "Timeout (0:00:03)!" in done.stderr and "destroy_node" in done.stderr  # the stacks, for the next one
     assert time.monotonic() - started < 40

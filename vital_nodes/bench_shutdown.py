@@ -45,6 +45,22 @@ def _start(name: str, params: dict, node_name: str | None = None) -> subprocess.
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
+def _end_hung(proc: subprocess.Popen) -> None:
+    """A node still running after the signal: its threads' stacks printed (SIGUSR1), then killed."""
+    proc.send_signal(signal.SIGUSR1)
+    time.sleep(2.0)
+    proc.kill()
+
+
+def _stopped(returncode: int, log: str, exit_s: float) -> dict:
+    """How a node that exited after its SIGINT stopped: clean, ended by LabNode's timer, or failed."""
+    if returncode != 0:
+        return {"outcome": f"exit {returncode}", "exit_s": exit_s, "log": log[-2000:]}
+    if teardown_timed_out(log):  # rclpy's part stuck: ended by LabNode's timer, stacks kept
+        return {"outcome": "ended by the teardown timer", "exit_s": exit_s, "log": log[-6000:]}
+    return {"outcome": "clean", "exit_s": exit_s}
+
+
 def _cycle(probe, name: str, params: dict, hang_s: float, rng: random.Random, index: int) -> dict:
     node_name = f"{name}_cycled_{index}"  # a name of its own: the last cycle's node may linger in the graph
     started = time.monotonic()
@@ -63,16 +79,9 @@ def _cycle(probe, name: str, params: dict, hang_s: float, rng: random.Random, in
     try:
         log = proc.communicate(timeout=hang_s)[0]
     except subprocess.TimeoutExpired:
-        proc.send_signal(signal.SIGUSR1)
-        time.sleep(2.0)
-        proc.kill()
+        _end_hung(proc)
         return {"outcome": "hang", **timing, "log": proc.communicate()[0][-6000:]}
-    exit_s = time.monotonic() - sent
-    if proc.returncode != 0:
-        return {"outcome": f"exit {proc.returncode}", **timing, "exit_s": exit_s, "log": log[-2000:]}
-    if teardown_timed_out(log):  # rclpy's part stuck: ended by LabNode's timer, stacks kept
-        return {"outcome": "ended by the teardown timer", **timing, "exit_s": exit_s, "log": log[-6000:]}
-    return {"outcome": "clean", **timing, "exit_s": exit_s}
+    return {**timing, **_stopped(proc.returncode, log, time.monotonic() - sent)}
 
 
 def bench_shutdown(cycles: int = 50, nodes=tuple(NODES), hang_s: float = 5.0, seed: int = 0) -> dict:
@@ -122,10 +131,18 @@ def _graph_cycle(index: int, out: str, height: int, width: int, hang_s: float, r
     cfg = BringupConfig(task="usb_plug", record=True, out=f"{out}/cycle_{index}", height=height, width=width,
                         camera_processes=1)
     Path(cfg.out).mkdir(parents=True)
-    logs = {name: open(Path(cfg.out) / f"{name}.log", "w+") for name in node_specs(cfg)}  # a pipe could fill
-    procs = {name: subprocess.Popen(spec.command(), stdin=subprocess.DEVNULL, stdout=logs[name],
-                                    stderr=subprocess.STDOUT) for name, spec in node_specs(cfg).items()}
+    specs = node_specs(cfg)
+    logs = {name: open(Path(cfg.out) / f"{name}.log", "w+") for name in specs}  # a pipe could fill
+    try:
+        procs = {name: subprocess.Popen(spec.command(), stdin=subprocess.DEVNULL, stdout=logs[name],
+                                        stderr=subprocess.STDOUT) for name, spec in specs.items()}
+        return _stop_graph(procs, logs, cfg, hang_s, rng)
+    finally:
+        for f in logs.values():
+            f.close()
 
+
+def _stop_graph(procs: dict, logs: dict, cfg: BringupConfig, hang_s: float, rng: random.Random) -> dict:
     def log_of(name: str) -> str:
         logs[name].seek(0)
         return logs[name].read()
@@ -147,22 +164,12 @@ def _graph_cycle(index: int, out: str, height: int, width: int, hang_s: float, r
         try:
             p.wait(timeout=max(0.0, sent + hang_s - time.monotonic()))
         except subprocess.TimeoutExpired:
-            p.send_signal(signal.SIGUSR1)
-            time.sleep(2.0)
-            p.kill()
+            _end_hung(p)
             p.wait()
             nodes[name] = {"outcome": "hang", "log": log_of(name)[-6000:]}
             continue
-        log = log_of(name)
-        exit_s = round(time.monotonic() - sent, 2)  # an upper bound: nodes are waited for in turn
-        if p.returncode != 0:
-            nodes[name] = {"outcome": f"exit {p.returncode}", "exit_s": exit_s, "log": log[-2000:]}
-        elif teardown_timed_out(log):
-            nodes[name] = {"outcome": "ended by the teardown timer", "exit_s": exit_s, "log": log[-6000:]}
-        else:
-            nodes[name] = {"outcome": "clean", "exit_s": exit_s}
-    for f in logs.values():
-        f.close()
+        # exit_s is an upper bound: nodes are waited for in turn
+        nodes[name] = _stopped(p.returncode, log_of(name), round(time.monotonic() - sent, 2))
     return {"outcome": "clean" if all(n["outcome"] == "clean" for n in nodes.values()) else "not clean",
             "last_exit_s": max((n.get("exit_s", hang_s) for n in nodes.values()), default=0.0), "nodes": nodes}
 

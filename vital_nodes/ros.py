@@ -90,9 +90,13 @@ class LabNode(Node):
     _exit_timer: ctypes.c_void_p | None = None
 
     def destroy_node(self) -> None:
-        if self.end_if_teardown_sticks:
-            faulthandler.dump_traceback_later(self.TEARDOWN_S)  # both cancelled by run()
-            LabNode._exit_timer = _exit_process_after(self.TEARDOWN_S + 0.2)
+        if self.end_if_teardown_sticks:  # both timers cancelled by run()
+            try:
+                LabNode._exit_timer = _exit_process_after(self.TEARDOWN_S + 0.2)
+                faulthandler.dump_traceback_later(self.TEARDOWN_S)
+            except (OSError, AttributeError) as err:  # no POSIX timers here: faulthandler ends it, status 1
+                self.get_logger().warning(f"teardown timer unavailable ({err}): a stuck teardown exits 1")
+                faulthandler.dump_traceback_later(self.TEARDOWN_S, exit=True)
         super().destroy_node()
 
 
