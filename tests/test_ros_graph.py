@@ -137,10 +137,10 @@ def test_bench_shutdown_cycles_each_node_it_is_given_and_times_every_stop():
                            "--nodes", "sim_node", "monitor_node"], capture_output=True, text=True, timeout=300)
     report = json.loads(done.stdout)
     assert set(report) == {"sim_node", "monitor_node"}, report
-    for name, node in report.items():
-        assert node["cycles"] == 2 and sum(node["outcomes"].values()) == 2, (name, node)
-        stopped = node["outcomes"].get("clean", 0) + node["outcomes"].get("ended by the teardown timer", 0)
-        assert stopped == 2 and node["max_exit_s"] > 0, (name, node)  # every stop timed; none hung or failed
+    for name, cycled in report.items():
+        assert cycled["cycles"] == 2 and sum(cycled["outcomes"].values()) == 2, (name, cycled)
+        stopped = cycled["outcomes"].get("clean", 0) + cycled["outcomes"].get("ended by the teardown timer", 0)
+        assert stopped == 2 and cycled["max_exit_s"] > 0, (name, cycled)  # every stop timed; none hung or failed
     assert done.returncode == (0 if all(n["outcomes"].get("clean") == 2 for n in report.values()) else 1), done.stderr
 
 
