@@ -54,6 +54,7 @@ def _end_hung(proc: subprocess.Popen) -> None:
 
 def _stopped(returncode: int, log: str, exit_s: float) -> dict:
     """How a node that exited after its SIGINT stopped: clean, ended by LabNode's timer, or failed."""
+    exit_s = round(exit_s, 2)
     if returncode != 0:
         return {"outcome": f"exit {returncode}", "exit_s": exit_s, "log": log[-2000:]}
     if teardown_timed_out(log):  # rclpy's part stuck: ended by LabNode's timer, stacks kept
@@ -119,7 +120,7 @@ def bench_shutdown(cycles: int = 50, nodes=tuple(NODES), hang_s: float = 5.0, se
                 outcomes[r["outcome"]] = outcomes.get(r["outcome"], 0) + 1
             report[name] = {"cycles": cycles, "outcomes": outcomes,
                             "exit_s": _percentiles([r["exit_s"] for r in results if "exit_s" in r]),
-                            "max_exit_s": round(max((r["exit_s"] for r in results if "exit_s" in r), default=0.0), 2),
+                            "max_exit_s": max((r["exit_s"] for r in results if "exit_s" in r), default=0.0),
                             "failures": [r for r in results if r["outcome"] != "clean"][:3]}
     finally:
         probe.destroy_node()
@@ -133,11 +134,17 @@ def _graph_cycle(index: int, out: str, height: int, width: int, hang_s: float, r
     Path(cfg.out).mkdir(parents=True)
     specs = node_specs(cfg)
     logs = {name: open(Path(cfg.out) / f"{name}.log", "w+") for name in specs}  # a pipe could fill
+    procs: dict[str, subprocess.Popen] = {}
     try:
-        procs = {name: subprocess.Popen(spec.command(), stdin=subprocess.DEVNULL, stdout=logs[name],
-                                        stderr=subprocess.STDOUT) for name, spec in specs.items()}
+        for name, spec in specs.items():
+            procs[name] = subprocess.Popen(spec.command(), stdin=subprocess.DEVNULL, stdout=logs[name],
+                                           stderr=subprocess.STDOUT)
         return _stop_graph(procs, logs, cfg, hang_s, rng)
     finally:
+        for p in procs.values():  # none left behind when a later start fails (or anything raises)
+            if p.poll() is None:
+                p.kill()
+                p.wait()
         for f in logs.values():
             f.close()
 
@@ -169,7 +176,7 @@ def _stop_graph(procs: dict, logs: dict, cfg: BringupConfig, hang_s: float, rng:
             nodes[name] = {"outcome": "hang", "log": log_of(name)[-6000:]}
             continue
         # exit_s is an upper bound: nodes are waited for in turn
-        nodes[name] = _stopped(p.returncode, log_of(name), round(time.monotonic() - sent, 2))
+        nodes[name] = _stopped(p.returncode, log_of(name), time.monotonic() - sent)
     return {"outcome": "clean" if all(n["outcome"] == "clean" for n in nodes.values()) else "not clean",
             "last_exit_s": max((n.get("exit_s", hang_s) for n in nodes.values()), default=0.0), "nodes": nodes}
 
