@@ -21,7 +21,7 @@ from vital.io import bags
 from vital.io import lab_messages as lm
 from vital.io import messages as msg
 from vital.io import topics as t
-from vital_nodes.bringup import BringupConfig, Graph
+from vital_nodes.bringup import BringupConfig, Graph, node_specs
 
 from ros_procs import (assert_teleoperated_episode, call, communicate_group, monitor, node, start, stop, wait_for,
                         wait_matched)
@@ -401,7 +401,7 @@ def test_two_labs_in_two_namespaces_on_one_domain_do_not_cross_talk(tmp_path):
     for ns, task in labs.items():
         out = tmp_path / ns.strip("/")
         procs += [node("recorder_node", f"out:={out}", topics_param([*STATE_AND_GOALS, t.OBJECT_POSES]), ns=ns),
-                  node("teleop_node", ns=ns),
+                  node("teleop_node", "wait_for_nodes:=['recorder_node']", ns=ns),
                   node("sim_node", f"task:={task}", "wait_for_nodes:=['recorder_node','teleop_node']", ns=ns)]
     for ns, task in labs.items():
         wait_for(lambda: list((tmp_path / ns.strip("/")).glob(f"{task}/episode_0000/*.mcap")), 60,
@@ -428,7 +428,7 @@ def test_scripted_episode_through_dds_reaches_success_in_lockstep(tmp_path):
     going on past the success until the hand has let go, as `vital collect`'s demos do."""
     recorder = node("recorder_node", f"out:={tmp_path}", "task:=cube_stack", "episodes:=1", "use_sim_time:=true",
                     topics_param(STATE_AND_GOALS))
-    teleop = node("teleop_node")
+    teleop = node("teleop_node", "wait_for_nodes:=['recorder_node']")
     sim = node("sim_node", "task:=cube_stack", "real_time:=false", "wait_for_nodes:=['recorder_node','teleop_node']")
     episode = tmp_path / "cube_stack" / "episode_0000"
     wait_for(lambda: bags.is_finished(episode), 90, "the recorder to finish the episode")
@@ -442,6 +442,34 @@ def test_scripted_episode_through_dds_reaches_success_in_lockstep(tmp_path):
     widths = np.array([lm.width_from_goal(m) for _, _, m in bags.read_messages(episode, [t.GOAL_WIDTH])])
     last_closed = np.flatnonzero(widths < 0.01)[-1]  # grasped, then let go for the task's tail and more
     assert len(widths) - 1 - last_closed > CubeStack.record_after_success, widths[last_closed:]
+
+
+def test_bringup_has_a_recorded_scripted_teleop_wait_for_the_recorder_and_the_sim_wait_for_both():
+    specs = node_specs(BringupConfig(task="usb_plug", record=True))
+    assert specs["teleop"].params["wait_for_nodes"] == ["recorder_node"]
+    assert {"recorder_node", "teleop_node"} <= set(specs["sim"].params["wait_for_nodes"])
+    assert "wait_for_nodes" not in node_specs(BringupConfig(task="usb_plug"))["teleop"].params  # no recorder
+    assert "wait_for_nodes" not in node_specs(BringupConfig(task="usb_plug", record=True, operator="vr"))["teleop"].params
+
+
+def test_a_recorder_started_last_records_the_scripted_episode_from_its_first_state(tmp_path):
+    """The scripted teleop follows the sim only once the recorder subscribes to its episode events,
+    and the sim, waiting for teleop_node, holds its first state until then: the "start" pressed on
+    that state reaches a recorder however late it was discovered (an event sent earlier is lost)."""
+    teleop = node("teleop_node", "wait_for_nodes:=['recorder_node']")
+    sim = node("sim_node", "task:=cube_stack", "real_time:=false", "wait_for_nodes:=['recorder_node','teleop_node']")
+    time.sleep(5.0)  # both up and discovered, the recorder not started yet
+    recorder = node("recorder_node", f"out:={tmp_path}", "task:=cube_stack", "use_sim_time:=true",
+                    topics_param([*STATE_AND_GOALS, t.GROUND_TRUTH]))
+    episode = tmp_path / "cube_stack" / "episode_0000"
+    wait_for(lambda: list(episode.glob("*.mcap")), 60, "the recorder to start the episode")
+    time.sleep(3.0)
+    teleop_log = stop(teleop, sim, recorder)[0]
+    waiting = teleop_log.find("waiting for recorder_node to subscribe to /teleop/episode_event")
+    assert -1 < waiting < teleop_log.find("following the sim"), teleop_log
+    # from the first state on (the one that "start" answered may come just before it), none missing
+    steps = [json.loads(m.data)["step"] for _, _, m in bags.read_messages(episode, [t.GROUND_TRUTH])]
+    assert steps[0] <= 1 and steps == list(range(steps[0], steps[0] + len(steps))), steps[:10]
 
 
 def test_goals_replay_resets_the_sim_and_re_executes_the_episode(tmp_path):

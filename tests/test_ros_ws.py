@@ -102,7 +102,7 @@ def test_installed_nodes_come_up_and_stop_cleanly(install, tmp_path):
                              "-p", f"topics:=['{t.JOINT_STATES}','{t.GOAL_POSE}']"),
         "monitor": ros2_run(install, "monitor_node", "-p", "topics:=[" + ",".join(f"'{x}'" for x in watched) + "]",
                             "-p", "duration:=120.0", "-p", f"out:={out}"),
-        "teleop": ros2_run(install, "teleop_node", *common),
+        "teleop": ros2_run(install, "teleop_node", *common, "-p", "wait_for_nodes:=['recorder_node']"),
         "camera": ros2_run(install, "camera_node", *common, "-p", "cameras:=['top']", "-p", "height:=24",
                            "-p", "width:=32"),
         "gelsight": ros2_run(install, "gelsight_node", *common),

@@ -92,6 +92,8 @@ def node_specs(cfg: BringupConfig) -> dict[str, NodeSpec]:
     if cfg.record:
         specs["recorder"] = NodeSpec("recorder_node", "recorder_node",
                                      {"out": cfg.out, "operator": cfg.operator, "episodes": cfg.episodes, **episode})
+    if cfg.record and cfg.operator == "scripted":  # its first "start" reaches the recorder
+        specs["teleop"].params["wait_for_nodes"] = ["recorder_node"]
     if cfg.use_sim_time:  # the sim is the clock
         for key, spec in specs.items():
             if key != "sim":

@@ -5,6 +5,12 @@ this terminal), or vr (a WebSocket server on ``vr_port`` that also serves a WebX
 vital_nodes.teleop). The clutch
 mapping turns controller motion into goals; the episode buttons go to /teleop/episode_event for the
 recorder. Keyboard and VR sample at ``rate_hz`` once the first EE pose has arrived.
+
+The scripted operator presses "start" on the sim's first state, and an event sent before the
+recorder's subscription has matched is lost (events are volatile: a restarted recorder must not
+replay an old "start"). With ``wait_for_nodes`` (bringup: the recorder) it subscribes to the ground
+truth only once those nodes subscribe to its events, so a sim waiting for teleop_node holds its first
+state until then.
 """
 
 from __future__ import annotations
@@ -45,6 +51,8 @@ class TeleopNode(LabNode):
             "VR: a controller move beyond this between two messages is refused", low=0.001, high=1.0))
         self.declare_parameter("vr_max_rate_hz", teleop.MAX_RATE_HZ, describe(
             "VR: messages beyond this many a second are refused", low=1.0, high=10000.0))
+        self.declare_parameter("wait_for_nodes", [""], describe(
+            "scripted: nodes that must subscribe to the episode events before the operator follows the sim"))
         self.operator = self.get_parameter("operator").value
         if self.operator not in OPERATORS:
             raise ValueError(f"teleop_node: unknown operator {self.operator!r}; valid: {', '.join(OPERATORS)}")
@@ -54,7 +62,11 @@ class TeleopNode(LabNode):
         self.terminal = None
         if self.operator == "scripted":
             self.source = teleop.ScriptedSource()
-            raw_subscription(self, t.GROUND_TRUTH, self._on_truth)
+            self.waiting_for = {name for name in self.get_parameter("wait_for_nodes").value if name}
+            if self.waiting_for:
+                self.wait_timer = self.create_timer(0.1, self._follow_once_subscribed)
+            else:
+                raw_subscription(self, t.GROUND_TRUTH, self._on_truth)
         else:
             if self.operator == "keyboard":
                 self.source = teleop.KeyboardSource()
@@ -74,6 +86,17 @@ class TeleopNode(LabNode):
             self.ee = None
             raw_subscription(self, t.EE_POSE, self._on_ee_pose)
             self.create_timer(1.0 / self.get_parameter("rate_hz").value, self._tick)
+
+    def _follow_once_subscribed(self) -> None:
+        events = self.out[t.TELEOP_EVENTS].topic_name
+        self.waiting_for -= {info.node_name for info in self.get_subscriptions_info_by_topic(events)}
+        if self.waiting_for:
+            self.get_logger().info(f"waiting for {', '.join(sorted(self.waiting_for))} to subscribe to {events}",
+                                   throttle_duration_sec=5.0)
+            return
+        self.destroy_timer(self.wait_timer)
+        self.get_logger().info(f"all nodes waited for subscribe to {events}: following the sim")
+        raw_subscription(self, t.GROUND_TRUTH, self._on_truth)
 
     def _on_truth(self, data: bytes) -> None:
         truth = lm.ground_truth_from_message(data)  # a bad one is counted (vital_nodes.ros.BadInput): the next step brings another
