@@ -63,6 +63,13 @@ def relative(name: str) -> str:
     return name if name in topics.ABSOLUTE_NAMES else name.lstrip("/")
 
 
+def subscriber_names(node: Node, publishers) -> set[str]:
+    """Names of the nodes subscribed to any of ``publishers``' topics, as this node's participant has
+    discovered them (a wait_for_nodes check: what another participant sees may lag)."""
+    return {info.node_name for publisher in publishers
+            for info in node.get_subscriptions_info_by_topic(publisher.topic_name)}
+
+
 def raw_publisher(node: Node, topic: str, depth: int | None = None):
     """A publisher of ``topic``'s type that takes the CDR bytes built by vital.io.messages;
     ``depth`` overrides the topic's history depth."""

@@ -39,7 +39,7 @@ from vital.io import lab_messages as lm
 from vital.io import messages as msg
 from vital.io import topics as t
 
-from .ros import LabNode, describe, now_ns, raw_publisher, raw_subscription, relative, run
+from .ros import LabNode, describe, now_ns, raw_publisher, raw_subscription, relative, run, subscriber_names
 
 STEP_NS = 1_000_000_000 // LabConfig.control_hz  # a step per goal: 100 ms at 10 Hz
 TICK_S = 0.02  # how often real time checks its schedule: a step is due at most this late
@@ -174,9 +174,7 @@ class SimNode(LabNode):
             self._publish()
 
     def _publish_once_subscribed(self) -> None:
-        subscribed = {info.node_name for publisher in self.out.values()
-                      for info in self.get_subscriptions_info_by_topic(publisher.topic_name)}
-        self.waiting_for -= subscribed
+        self.waiting_for -= subscriber_names(self, self.out.values())
         if self.waiting_for:
             self.get_logger().info(f"waiting for {', '.join(sorted(self.waiting_for))} to subscribe",
                                    throttle_duration_sec=5.0)

@@ -26,7 +26,7 @@ from vital.io import messages as msg
 from vital_nodes import teleop
 from vital.io import topics as t
 
-from .ros import LabNode, describe, now_ns, raw_publisher, raw_subscription, run
+from .ros import LabNode, describe, now_ns, raw_publisher, raw_subscription, run, subscriber_names
 
 OPERATORS = ("scripted", "keyboard", "vr")
 
@@ -88,14 +88,14 @@ class TeleopNode(LabNode):
             self.create_timer(1.0 / self.get_parameter("rate_hz").value, self._tick)
 
     def _follow_once_subscribed(self) -> None:
-        events = self.out[t.TELEOP_EVENTS].topic_name
-        self.waiting_for -= {info.node_name for info in self.get_subscriptions_info_by_topic(events)}
+        events = self.out[t.TELEOP_EVENTS]
+        self.waiting_for -= subscriber_names(self, [events])
         if self.waiting_for:
-            self.get_logger().info(f"waiting for {', '.join(sorted(self.waiting_for))} to subscribe to {events}",
-                                   throttle_duration_sec=5.0)
+            self.get_logger().info(f"waiting for {', '.join(sorted(self.waiting_for))} to subscribe to "
+                                   f"{events.topic_name}", throttle_duration_sec=5.0)
             return
         self.destroy_timer(self.wait_timer)
-        self.get_logger().info(f"all nodes waited for subscribe to {events}: following the sim")
+        self.get_logger().info(f"all nodes waited for subscribe to {events.topic_name}: following the sim")
         raw_subscription(self, t.GROUND_TRUTH, self._on_truth)
 
     def _on_truth(self, data: bytes) -> None:
