@@ -320,9 +320,14 @@ def test_a_sim_the_machine_stalled_takes_the_steps_it_missed_and_keeps_real_time
     assert probe.wait(30) == 0
     stop(sim)
     truths = [json.loads(m["text"]) for m in json.loads(out.read_text())[t.GROUND_TRUTH]]
-    steps = truths[-1]["step"] - truths[0]["step"]
-    due = (truths[-1]["stamp_ns"] - truths[0]["stamp_ns"]) / 1e8  # 100 ms steps in the wall time between
-    assert len(truths) > 40 and steps >= due - 2, (steps, due)
+    stamps = np.array([truth["stamp_ns"] for truth in truths]) / 1e9
+    assert len(truths) > 40 and np.diff(stamps).max() > 0.45  # the stall shows as a gap
+    # A step is stamped when it is published, some time after it fell due: how late varies with the
+    # machine's load, but the least late of a couple of seconds of steps is near the schedule. Steps
+    # behind wall time before the stall and after it: the same, if the missed steps were taken.
+    behind = stamps / 0.1 - np.array([truth["step"] for truth in truths])
+    before, after = behind[stamps < stamps[0] + 2.0].min(), behind[stamps > stamps[-1] - 2.0].min()
+    assert after - before < 3, (before, after)
 
 
 def test_the_sim_holds_its_first_state_until_the_nodes_it_waits_for_subscribe(tmp_path):
