@@ -11,7 +11,8 @@ from vital.eval.claims import CLAIMS, check, claims_table, judge
 from vital.cli import main
 from vital.eval.evaluate import Trial, summarize
 from vital.eval.grid_recipes import STACKING_TASKS, grid_recipe
-from vital.eval.reproduce import Cell, cells, load_results, overrides_for, report_table, reproduce
+from vital.eval.reproduce import (Cell, cell_overrides, cells, load_results, overrides_for, report_table, reproduce,
+                                  trained_as_recipe, write_report)
 from vital.io.collect import collect
 from vital.training.train import make_config as train_config
 
@@ -49,6 +50,7 @@ def test_tiny_grid_end_to_end_then_resumes(small_bags, tmp_path):
         assert result["kind"] == cell.policy and result["modality"] == cell.modality
         assert result["encoders"] == (pretraining if cell.init == "vital" else None)
         assert result["command"] == kwargs["command"]
+        assert result["train_overrides"] == overrides_for(cell.policy, TINY_TRAIN)
         assert [t["seed"] for t in result["per_trial"]] == [1000, 1001]
         assert all(t["steps"] <= 4 for t in result["per_trial"])
         assert (runs / "videos" / cell.name / "usb_plug_seed1000.mp4").stat().st_size > 0
@@ -89,6 +91,21 @@ def test_tiny_grid_end_to_end_then_resumes(small_bags, tmp_path):
     assert {name: more[name] for name in results} == results and more["act_tactile_vital"]["trials"] == 2
     assert {p.name: p.stat().st_mtime_ns for p in runs.iterdir() if p.name in stamps} == stamps
 
+    # Other overrides for one policy: its cell is trained again, saying why; the others are kept.
+    lines.clear()
+    changed = reproduce("usb_plug", "cpu", runs=runs, grid=grid, log=lines.append,
+                        **{**kwargs, "train_overrides": [*TINY_TRAIN, "diffusion:n_action_steps=2"]})
+    assert [line.split(":")[0] for line in lines if "trained again" in line] == ["diffusion_tactile_vital"]
+    assert changed["diffusion_tactile_vital"]["train_overrides"][-1] == "n_action_steps=2"
+    assert [point["step"] for point in changed["diffusion_tactile_vital"]["curve"]] == [3]  # its own curve alone
+    aside = runs / "superseded" / "diffusion_tactile_vital"  # the earlier run, kept
+    assert {p.name for p in aside.iterdir()} >= {"diffusion_tactile_vital.pt", "diffusion_tactile_vital.pt.resume.pt",
+                                                "diffusion_tactile_vital.curve.csv"}
+    assert {name: changed[name] for name in ("act_vision_random", "act_vision_vital")} == \
+        {name: results[name] for name in ("act_vision_random", "act_vision_vital")}
+    more = load_results(docs, "usb_plug", "cpu")
+    stamps = {p.name: p.stat().st_mtime_ns for p in runs.iterdir() if p.is_file()}
+
     # --report-only rewrites the report from the record and runs nothing
     (docs / "usb_plug_cpu.md").unlink()
     assert main(["reproduce", "--task", "usb_plug", "--docs", str(docs), "--report-only"]) == 0
@@ -104,8 +121,8 @@ def test_a_file_that_is_not_a_grid_record_is_refused(tmp_path):
 
 
 def test_the_frozen_recipe_gives_every_cell_of_every_task_a_valid_config():
-    """Issue 22's recipe: cached frozen features and its steps in every cell, keypoints from layer1 for
-    ACT on the stacking tasks only, Diffusion Policy's relative goals likewise; its files are its own."""
+    """Issue 22's recipe: cached frozen features and its steps in every cell, keypoints from layer1 on
+    the stacking tasks only, Diffusion Policy's relative goals and batch 32 likewise; its files are its own."""
     frozen, plain = grid_recipe("frozen"), grid_recipe("profile")
     for task in ("usb_plug", *STACKING_TASKS):
         stacking = task in STACKING_TASKS
@@ -119,6 +136,8 @@ def test_the_frozen_recipe_gives_every_cell_of_every_task_a_valid_config():
                     ((32, 1, 0.01) if stacking else (0, 2, train_config("act", "cpu", cell.modality).ensemble_k))
             else:
                 assert (config.steps, config.ema_decay, config.relative_actions) == (10000, 0.999, stacking)
+                assert (config.keypoints, config.keypoint_layer, config.batch_size) == \
+                    ((32, 1, 32) if stacking else (0, 2, train_config("diffusion", "cpu", cell.modality).batch_size))
         assert plain.train_overrides(task) == [] and plain.files(task, "cpu") == f"{task}_cpu"
         assert frozen.files(task, "cpu") == f"{task}_cpu_frozen" and "dart_noise=0.0025" in frozen.describe(task)
     with pytest.raises(ValueError, match="unknown grid recipe 'fast'; valid: profile, frozen"):
@@ -147,6 +166,28 @@ def test_a_recipe_grid_on_demos_of_its_own_and_not_on_others(small_bags, tmp_pat
     assert sorted(p.name for p in docs.iterdir()) == ["usb_plug_cpu_frozen.json", "usb_plug_cpu_frozen.md",
                                                       "usb_plug_cpu_frozen.png"]
     assert "Recipe frozen: issue 22's recipe" in (docs / "usb_plug_cpu_frozen.md").read_text()
+
+
+def test_a_cell_trained_with_other_overrides_than_its_recipes_is_marked_and_not_judged(tmp_path):
+    """A rect_stack DP cell of the frozen recipe before its DP read keypoints stays in the report,
+    marked, but out of the claims; one with the recipe's overrides and a `--train-set` after them counts."""
+    frozen = grid_recipe("frozen")
+    now = cell_overrides(frozen, "rect_stack", "diffusion")
+    before = [item for item in now if not item.startswith(("keypoint", "batch_size"))]
+    records = {}
+    for init, successes, overrides in (("random", 0, before), ("vital", 15, [*now, "threads=1"])):
+        cell = Cell("diffusion", "vision", init)
+        records[cell.name] = {**cell_summary(successes, [0.1 + 0.01 * i for i in range(20)]), "cell": cell.__dict__,
+                              "train_overrides": overrides}
+    old, new = records["diffusion_vision_random"], records["diffusion_vision_vital"]
+    assert not trained_as_recipe(old, frozen, "rect_stack") and trained_as_recipe(new, frozen, "rect_stack")
+    assert not trained_as_recipe({"cell": old["cell"]}, frozen, "rect_stack")  # recorded before overrides were
+    assert trained_as_recipe({"cell": old["cell"]}, grid_recipe("profile"), "rect_stack")  # the profile has none
+    (tmp_path / "rect_stack_cpu_frozen.json").write_text(json.dumps({"pretraining": {}, "cells": records}))
+    report = write_report("rect_stack", "cpu", tmp_path, recipe="frozen").read_text()
+    assert "| diffusion | vision | 0% [0, 16] † | 75% [53, 89] |" in report
+    assert "not run: diffusion_vision_random |" in report  # the claim waits for a cell of the recipe's
+    assert report.count("not the recipe's now †") == 1 and "left out of the chart and the claims" in report
 
 
 def test_grid_order_and_override_prefixes():

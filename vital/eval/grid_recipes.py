@@ -5,11 +5,17 @@ and each policy's cells get beyond the profile's settings, per task.
   the cpu profile's 3000 steps of batch 8, encoders fine-tuned, demos without corrective noise).
 - ``frozen``: issue 22's recipe (docs/results/recipe.md), the one measured to reach the paper's
   success rates on this machine: DART demos (2.5 mm of corrective noise on the executed goals), the
-  encoders frozen and their features cached, longer training on a cosine schedule. ACT on usb_plug
-  pools layer4 globally; ACT on the stacking tasks reads 32 learned keypoints per camera from
-  layer1; Diffusion Policy keeps an EMA of its weights and, on the stacking tasks, denoises goals
-  relative to the EE. Random and VITaL encoders are frozen alike, so each pair of cells gets the same
-  compute; the paper fine-tunes both, so here pretraining's gain is what the features carry.
+  encoders frozen and their features cached, longer training on a cosine schedule. On usb_plug
+  both policies pool layer4 globally; on the stacking tasks both read 32 learned keypoints per
+  camera from layer1. Diffusion Policy keeps an EMA of its weights and, on the stacking tasks,
+  denoises goals relative to the EE in batches of 32 (session 27: pooled layer4 at batch 8 stacked
+  0/20 on rect_stack). Random and VITaL encoders are frozen alike, so each pair of cells gets the
+  same compute; the paper fine-tunes both, so here pretraining's gain is what the features carry.
+
+A cell's record keeps the training overrides it was run with (``train_overrides``): `vital
+reproduce` trains again a cell recorded with other ones than the run gives, and until then the
+report marks a cell trained with other ones than its recipe's and leaves it out of the chart and
+the claims.
 
 Files: a grid of recipe R is docs/results/<task>_<profile>_<R>.json (.md, .png), its runs under
 runs/reproduce/<task>_<profile>_<R>; the ``profile`` recipe keeps the names without the suffix.
@@ -62,7 +68,8 @@ GRID_RECIPES = {
                "act:steps=8000", "act:lr=3e-4", "act:lr_schedule=cosine", "act:warmup_steps=500",
                "diffusion:steps=10000", "diffusion:ema_decay=0.999"),
         train_by_task={task: ("act:keypoints=32", "act:keypoint_layer=1", "act:ensemble_k=0.01",
-                              "diffusion:relative_actions=true") for task in STACKING_TASKS},
+                              "diffusion:relative_actions=true", "diffusion:keypoints=32",
+                              "diffusion:keypoint_layer=1", "diffusion:batch_size=32") for task in STACKING_TASKS},
         checks=2),
 }
 DEFAULT_GRID_RECIPE = "profile"

@@ -14,16 +14,18 @@ A recipe (`vital.eval.grid_recipes`) says what the demos, the pretraining and th
 the profile; a grid of any recipe but ``profile`` has its own files, <task>_<profile>_<recipe>.*.
 
 Each evaluated cell's record (summary and per-trial records) goes into docs/results/<task>_<profile>.json
-as soon as it is measured. That file is committed, so the grid resumes from it on any machine: an
-evaluated cell is skipped, a half-trained one continues from its resume file in <runs>, demos are
-collected and the encoders pretrained only while a cell that needs them is left, and the report is
-rewritten from whatever cells are finished.
+as soon as it is measured, with the training overrides it was run with. That file is committed, so
+the grid resumes from it on any machine: a cell evaluated with the same protocol and overrides is
+skipped, a half-trained one continues from its resume file in <runs>, demos are collected and the
+encoders pretrained only while a cell that needs them is left, and the report is rewritten from
+whatever cells are finished.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import shutil
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -33,13 +35,14 @@ from ..io.collect import collect
 from ..models.policies.base import PAPER_MODALITIES as MODALITIES
 from ..models.pretraining.configuration_pretraining import make_config as pretrain_config
 from ..training.pretrain import pretrain
-from ..training.run_files import curve_paths
+from ..models.config import resumable, to_json
+from ..training.run_files import curve_paths, resume_path, run_files
 from ..training.train import make_config as train_config
 from ..training.train import train
 from .claims import PAPER, PAPER_STRAIN_CHANGE, claims_table, signed_percent
 from .curves import RolloutCheck, read_curve
 from .evaluate import evaluate
-from .grid_recipes import DEFAULT_GRID_RECIPE, grid_recipe
+from .grid_recipes import DEFAULT_GRID_RECIPE, GridRecipe, grid_recipe
 
 POLICIES = ("act", "diffusion")
 INITS = ("random", "vital")
@@ -129,9 +132,18 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
     store_path = Path(docs) / f"{chosen.files(task, profile)}.json"
     store = load_store(store_path)
     protocol = {"task": task, "trials": trials, "noise": noise, "pad": pad, "max_steps": max_steps}
-    todo = [cell for cell in grid if store["cells"].get(cell.name, {}).get("protocol") != protocol]
+    settings = {cell.name: cell_overrides(chosen, task, cell.policy, train_overrides) for cell in grid}
+    todo, superseded = [], set()
     for cell in grid:
-        if cell not in todo:
+        recorded = store["cells"].get(cell.name)
+        if recorded is None or recorded.get("protocol") != protocol:
+            todo.append(cell)
+        elif recorded.get("train_overrides") != settings[cell.name]:
+            log(f"{cell.name}: recorded with the training overrides {recorded.get('train_overrides')}, "
+                f"this run gives {settings[cell.name]}: trained again")
+            todo.append(cell)
+            superseded.add(cell.name)
+        else:
             log(f"{cell.name}: evaluated already ({store_path}), skipped")
     if todo:
         runs.mkdir(parents=True, exist_ok=True)
@@ -149,7 +161,9 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
         for cell in todo:
             checkpoint = runs / f"{cell.name}.pt"
             config = train_config(cell.policy, profile, cell.modality, encoders if cell.init == "vital" else None,
-                                  overrides_for(cell.policy, [*chosen.train_overrides(task), *(train_overrides or [])]))
+                                  settings[cell.name])
+            if cell.name in superseded:
+                _set_aside_other_run(checkpoint, config, log)
             every = max(1, config.steps // chosen.checks) if eval_every is None else eval_every
             check = (RolloutCheck(task=task, every=every, trials=eval_trials, noise=noise, pad=pad,
                                   max_steps=max_steps, workers=workers) if every else None)
@@ -163,7 +177,8 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
                               device=device)
             curve = ([_strict(asdict(point)) for point in read_curve(curve_paths(checkpoint)[0])]
                      if check else None)
-            result.update(protocol=protocol, cell=cell.__dict__, recipe=chosen.name, train=_strict(metrics),
+            result.update(protocol=protocol, cell=cell.__dict__, recipe=chosen.name, train_overrides=settings[cell.name],
+                          train=_strict(metrics),
                           encoders=pretraining if cell.init == "vital" else None, command=command,
                           curve=curve, curve_protocol=check.protocol() if check else None,
                           # this run's wall clock: a training resumed from its resume file counts only its rest
@@ -173,6 +188,31 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
     write_report(task, profile, docs, command, runs, recipe)
     stored = load_store(store_path)["cells"]
     return {cell.name: stored[cell.name] for cell in grid}
+
+
+def _set_aside_other_run(checkpoint: Path, config, log) -> None:
+    """Before a recorded cell trains again with other overrides, the files of its run with the old
+    ones go to <runs>/superseded/<cell>/ (kept, not lost): its resume state would refuse the new
+    configuration and its curve would mix with the new run's. A half-done run of the new overrides
+    (a retraining interrupted) is left to resume."""
+    import torch
+
+    made = None
+    for path in (resume_path(checkpoint), checkpoint):
+        if path.is_file():
+            try:
+                made = torch.load(path, map_location="cpu", weights_only=True)["config"]
+            except Exception:  # noqa: BLE001 - unreadable: not a run to resume either
+                made = ""
+            break
+    if made is None or (made and resumable(made) == resumable(to_json(config))):
+        return
+    aside = checkpoint.parent / "superseded" / checkpoint.stem
+    shutil.rmtree(aside, ignore_errors=True)
+    aside.mkdir(parents=True)
+    for path in run_files(checkpoint):
+        path.rename(aside / path.name)
+    log(f"{checkpoint.stem}: the run of its recorded overrides moved to {aside}")
 
 
 def _strict(record: dict) -> dict:
@@ -228,6 +268,19 @@ def load_results(docs: Path, task: str, profile: str, recipe: str = DEFAULT_GRID
     return load_store(Path(docs) / f"{grid_recipe(recipe).files(task, profile)}.json")["cells"]
 
 
+def cell_overrides(recipe: GridRecipe, task: str, policy: str, extra: list[str] | None = None) -> list[str]:
+    """The overrides a cell of ``policy`` trains with: the recipe's for the task, then ``extra``."""
+    return overrides_for(policy, [*recipe.train_overrides(task), *(extra or [])])
+
+
+def trained_as_recipe(record: dict, recipe: GridRecipe, task: str) -> bool:
+    """Whether a cell's record was trained with the overrides ``recipe`` gives its policy now (and
+    perhaps `--train-set` ones after them); the report shows one that was not, but neither charts
+    nor judges it."""
+    now = cell_overrides(recipe, task, record["cell"]["policy"])
+    return record.get("train_overrides", [None])[:len(now)] == now
+
+
 def overrides_for(policy: str, overrides: list[str] | None) -> list[str]:
     """The ``key=value`` overrides for every policy plus the ``<policy>:key=value`` ones for this one."""
     chosen = []
@@ -255,20 +308,23 @@ def _measured(result: dict | None) -> str:
     return f"{100 * result['success_rate']:.0f}% [{100 * low:.0f}, {100 * high:.0f}]"
 
 
-def report_table(task: str, results: dict[str, dict]) -> str:
+def report_table(task: str, results: dict[str, dict], marked: frozenset = frozenset()) -> str:
+    """The grid beside the paper's numbers; a cell named in ``marked`` gets a dagger."""
     paper = PAPER.get(task, {})
     lines = ["| policy | modality | random (measured) | VITaL (measured) | paper random | paper VITaL | "
              "strain random | strain VITaL | strain change (paper) |",
              "|---|---|---|---|---|---|---|---|---|"]
     for policy, modality in ORDER:
-        random, vital = (results.get(Cell(policy, modality, i).name) for i in INITS)
+        names = [Cell(policy, modality, i).name for i in INITS]
+        random, vital = (results.get(name) for name in names)
         if random is None and vital is None:
             continue
+        measured = [_measured(r) + (" †" if name in marked else "") for name, r in zip(names, (random, vital))]
         expected = paper.get((policy, modality))
         strains = [r["strain_median"] if r else None for r in (random, vital)]
         change = (signed_percent(strains[1] / strains[0] - 1) if None not in strains and strains[0] > 0 else "n/a")
         paper_change = PAPER_STRAIN_CHANGE.get(task, {}).get((policy, modality))
-        lines.append(f"| {policy} | {modality} | {_measured(random)} | {_measured(vital)} | "
+        lines.append(f"| {policy} | {modality} | {measured[0]} | {measured[1]} | "
                      f"{_percent(expected[0]) if expected else 'n/a'} | {_percent(expected[1]) if expected else 'n/a'} | "
                      + " | ".join("n/a" if s is None else f"{s:.3f}" for s in strains)
                      + f" | {change} ({'n/a' if paper_change is None else signed_percent(paper_change)}) |")
@@ -328,8 +384,10 @@ def write_report(task: str, profile: str, docs: Path, command: str = "", runs: P
     name = chosen.files(task, profile)
     store = load_store(docs / f"{name}.json")
     results, pretraining = store["cells"], store["pretraining"]
+    stale = frozenset(n for n, r in results.items() if not trained_as_recipe(r, chosen, task))
+    current = {n: r for n, r in results.items() if n not in stale}
     docs.mkdir(parents=True, exist_ok=True)
-    bar_chart(task, results, docs / f"{name}.png")
+    bar_chart(task, current, docs / f"{name}.png")
     any_result = next(iter(results.values()), {})
     protocol = any_result.get("protocol", {})
     text = [f"# {task}, {profile} profile, recipe {recipe}: the paper's grid in simulation", "",
@@ -352,13 +410,17 @@ def write_report(task: str, profile: str, docs: Path, command: str = "", runs: P
                  f"{protocol['max_steps']} steps. Success: measured rate [Wilson 95% interval]. Strain: median over "
                  "trials of the mean |tangential strain| per step (px); the paper's change from pretraining in "
                  "brackets.", ""]
-    text += [report_table(task, results), "", f"![success rates]({name}.png)", "",
+    text += [report_table(task, results, stale), ""]
+    if stale:
+        text += ["† trained with other overrides than the recipe gives now (under Cells): left out of the chart "
+                 "and the claims until `vital reproduce` trains it again.", ""]
+    text += [f"![success rates]({name}.png)", "",
              "## The paper's claims, checked", "",
              "Success compared by Fisher's exact test, strain by the Mann-Whitney U test on the per-trial "
              "strains (both two-sided), the task's p-values corrected together by Holm's method (the uncorrected "
              "beside); reproduced = the paper's direction with corrected p < 0.05 (`vital/eval/claims.py`, "
              "docs/results/judgement.md).", "",
-             claims_table(task, results), "", "## Cells", ""]
+             claims_table(task, current), "", "## Cells", ""]
     for cell_name, r in sorted(results.items()):
         reasons = ", ".join(f"{k}: {v}" for k, v in r["failure_reasons"].items()) or "none"
         train = r.get("train", {})
@@ -369,7 +431,9 @@ def write_report(task: str, profile: str, docs: Path, command: str = "", runs: P
                     f"best validation loss {train.get('best_val_loss', float('nan')):.4f} at step {train.get('best_step')}"
                     + (f"; encoders' retrieval top-1 {encoders['retrieval_top1_after']:.3f}" if encoders else "")
                     + (f"; wall clock: training {_minutes(r['seconds']['train'])} (loading and rollout checks "
-                       f"included), evaluation {_minutes(r['seconds']['evaluate'])}" if r.get("seconds") else ""))
+                       f"included), evaluation {_minutes(r['seconds']['evaluate'])}" if r.get("seconds") else "")
+                    + (f"; trained with the overrides {r.get('train_overrides', 'not recorded')}, not the "
+                       f"recipe's now †" if cell_name in stale else ""))
     timed = [r["seconds"] for r in results.values() if r.get("seconds")]
     if timed:
         text += ["", f"Wall clock of the {len(timed)} timed cells (of {len(results)}), on the machine that ran them: "

@@ -36,6 +36,7 @@ from ..models.pretraining.modeling_pretraining import VitalModel, build_model, c
 from .device import autocast, cpu_state_dict, grad_scaler, to_device
 from .distributed import Distributed
 from .loader import step_loader
+from .run_files import resume_path
 
 # --- batches -------------------------------------------------------------------------------------
 
@@ -141,11 +142,11 @@ def pretrain(bags: Path, config: PretrainConfig, out: Path, cache_dir: Path | No
         {"params": [*model.vision_head.parameters(), *model.tactile_head.parameters()], "lr": config.lr_head},
     ])
     val_picks = validation_picks(config, val) if val else []
-    resume_path = out.with_name(out.name + ".resume.pt")
+    resume_at = resume_path(out)
     start, history, metrics = 0, [], {}
-    state = load_resume_state(resume_path, config)
+    state = load_resume_state(resume_at, config)
     if state is not None:
-        with contents_of(resume_path, "resume state"):
+        with contents_of(resume_at, "resume state"):
             model.load_state_dict(state["model"])
             optimiser.load_state_dict(state["optimiser"])
             if "scaler" in state:
@@ -162,7 +163,7 @@ def pretrain(bags: Path, config: PretrainConfig, out: Path, cache_dir: Path | No
         if dist.rank == 0:
             save_atomically({"config": to_json(config), "model": cpu_state_dict(model),
                              "optimiser": optimiser.state_dict(), "scaler": scaler.state_dict(), "step": step,
-                             "history": json.dumps(history), "metrics": json.dumps(metrics)}, resume_path)
+                             "history": json.dumps(history), "metrics": json.dumps(metrics)}, resume_at)
 
     images_per_step = config.episodes_per_step * config.n_samples * (len(config.cameras) + 1)
     steps = range(start, config.steps)

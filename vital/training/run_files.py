@@ -13,6 +13,26 @@ def curve_paths(out: Path) -> tuple[Path, Path]:
     return out.with_suffix(".curve.csv"), out.with_suffix(".curve.png")
 
 
+def resume_path(out: Path) -> Path:
+    """<out>.resume.pt: the state an interrupted run resumes from (kept once it finishes)."""
+    out = Path(out)
+    return out.with_name(out.name + ".resume.pt")
+
+
+def log_paths(out: Path) -> tuple[Path, Path]:
+    """(<out stem>.log.csv, <out>.tb): the CSV log and the TensorBoard events' folder."""
+    out = Path(out)
+    return out.with_suffix(".log.csv"), out.with_name(out.name + ".tb")
+
+
+def run_files(out: Path) -> list[Path]:
+    """Every file (and folder) of the run at ``out`` that exists: the checkpoint, its resume state,
+    logs, curve and step snapshots."""
+    out = Path(out)
+    paths = [out, resume_path(out), *log_paths(out), *curve_paths(out), *run_snapshots(out)]
+    return [path for path in paths if path.exists()]
+
+
 def snapshot_path(out: Path, step: int) -> Path:
     """Where a run's snapshot at ``step`` is kept: <out stem>.step0000100<out suffix>."""
     out = Path(out)

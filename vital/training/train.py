@@ -41,7 +41,7 @@ from .device import autocast, cpu_state_dict, grad_scaler, resolve_device, to_de
 from .distributed import Distributed
 from .ema import WeightEMA
 from .loader import step_loader
-from .run_files import curve_paths, snapshot_path
+from .run_files import curve_paths, log_paths, resume_path, snapshot_path
 
 
 def make_config(policy: str, profile: str, modality: str, encoders: str | None = None,
@@ -257,7 +257,7 @@ class TrainingLog:
     COLUMNS = "step,train_loss,val_loss,lr,seconds\n"
 
     def __init__(self, out: Path, resumed_at: int, enabled: bool, tensorboard: bool = True) -> None:
-        self.csv = out.with_suffix(".log.csv")
+        self.csv, board = log_paths(out)
         self.enabled = enabled
         self.board = None
         if not enabled:
@@ -268,7 +268,7 @@ class TrainingLog:
             from torch.utils.tensorboard import SummaryWriter
 
             # purge_step: a resumed run overwrites what the interrupted one logged after its last save
-            self.board = SummaryWriter(str(out.with_name(out.name + ".tb")), purge_step=resumed_at or None)
+            self.board = SummaryWriter(str(board), purge_step=resumed_at or None)
 
     def scalars(self, step: int, values: dict[str, float]) -> None:
         if self.board is not None:
@@ -312,11 +312,11 @@ def train(policy_name: str, bags: Path, config, out: Path, cache_dir: Path | Non
         ema = WeightEMA(policy, config.ema_decay)
     val_picks = random_picks(val_eps, config.val_samples, np.random.default_rng([config.seed, 10**9])) if val_eps else []
 
-    resume_path = out.with_name(out.name + ".resume.pt")
+    resume_at = resume_path(out)
     start, best, metrics = 0, float("inf"), {}
-    state = load_resume_state(resume_path, config)
+    state = load_resume_state(resume_at, config)
     if state is not None:
-        with contents_of(resume_path, "resume state"):
+        with contents_of(resume_at, "resume state"):
             policy.load_state_dict(state["weights"])
             optimiser.load_state_dict(state["optimiser"])
             schedule.load_state_dict(state["schedule"])
@@ -349,7 +349,7 @@ def train(policy_name: str, bags: Path, config, out: Path, cache_dir: Path | Non
                 state["cuda_rng"] = torch.cuda.get_rng_state(device)
             if ema is not None:
                 state["ema"] = cpu_state_dict(ema)
-            save_atomically(state, resume_path)
+            save_atomically(state, resume_at)
 
     def check_rollouts(step: int, val_loss: float) -> None:
         """Roll the current model out (`vital.eval.curves`); keep it as ``out`` if it is the best so far."""
