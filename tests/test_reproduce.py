@@ -103,7 +103,18 @@ def test_tiny_grid_end_to_end_then_resumes(small_bags, tmp_path):
                                                 "diffusion_tactile_vital.curve.csv"}
     assert {name: changed[name] for name in ("act_vision_random", "act_vision_vital")} == \
         {name: results[name] for name in ("act_vision_random", "act_vision_vital")}
+
+    # A cell trained but not recorded (killed while evaluated) resumes its finished training: its record
+    # says so, and the report counts none of its training time.
+    store = json.loads((docs / "usb_plug_cpu.json").read_text())
+    del store["cells"]["act_vision_random"]
+    (docs / "usb_plug_cpu.json").write_text(json.dumps(store))
+    again = reproduce("usb_plug", "cpu", runs=runs, grid=[Cell("act", "vision", "random")], log=lines.append, **kwargs)
+    assert again["act_vision_random"]["seconds"]["resumed"] and not results["act_vision_random"]["seconds"]["resumed"]
+    assert again["act_vision_random"]["success_rate"] == results["act_vision_random"]["success_rate"]
+    report = (docs / "usb_plug_cpu.md").read_text()
     more = load_results(docs, "usb_plug", "cpu")
+    assert report.count("resumed from a saved state") == 1 and f"{len(more) - 1} timed cells (of {len(more)})" in report
     stamps = {p.name: p.stat().st_mtime_ns for p in runs.iterdir() if p.is_file()}
 
     # --report-only rewrites the report from the record and runs nothing

@@ -167,6 +167,7 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
             every = max(1, config.steps // chosen.checks) if eval_every is None else eval_every
             check = (RolloutCheck(task=task, every=every, trials=eval_trials, noise=noise, pad=pad,
                                   max_steps=max_steps, workers=workers) if every else None)
+            resumed = resume_path(checkpoint).is_file()  # its wall clock then counts only the rest
             started = time.monotonic()
             metrics = train(cell.policy, folder, config, checkpoint, cache_dir=cache_dir, log=log, device=device,
                             rollouts=check)
@@ -182,7 +183,8 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
                           encoders=pretraining if cell.init == "vital" else None, command=command,
                           curve=curve, curve_protocol=check.protocol() if check else None,
                           # this run's wall clock: a training resumed from its resume file counts only its rest
-                          seconds={"train": round(trained - started, 1), "evaluate": round(time.monotonic() - trained, 1)})
+                          seconds={"train": round(trained - started, 1), "evaluate": round(time.monotonic() - trained, 1),
+                                   "resumed": resumed})
             _record(store_path, cell.name, result)
             write_report(task, profile, docs, command, runs, recipe)
     write_report(task, profile, docs, command, runs, recipe)
@@ -370,6 +372,10 @@ def bar_chart(task: str, results: dict[str, dict], path: Path) -> None:
     plt.close(fig)
 
 
+def _resumed(seconds: dict) -> str:
+    return "; resumed from a saved state, the time before not counted" if seconds.get("resumed") else ""
+
+
 def _minutes(seconds: float) -> str:
     whole = round(seconds)
     return f"{whole // 60} min {whole % 60} s"
@@ -431,10 +437,11 @@ def write_report(task: str, profile: str, docs: Path, command: str = "", runs: P
                     f"best validation loss {train.get('best_val_loss', float('nan')):.4f} at step {train.get('best_step')}"
                     + (f"; encoders' retrieval top-1 {encoders['retrieval_top1_after']:.3f}" if encoders else "")
                     + (f"; wall clock: training {_minutes(r['seconds']['train'])} (loading and rollout checks "
-                       f"included), evaluation {_minutes(r['seconds']['evaluate'])}" if r.get("seconds") else "")
+                       f"included{_resumed(r['seconds'])}), evaluation {_minutes(r['seconds']['evaluate'])}"
+                       if r.get("seconds") else "")
                     + (f"; trained with the overrides {r.get('train_overrides', 'not recorded')}, not the "
                        f"recipe's now †" if cell_name in stale else ""))
-    timed = [r["seconds"] for r in results.values() if r.get("seconds")]
+    timed = [r["seconds"] for r in results.values() if r.get("seconds") and not r["seconds"].get("resumed")]
     if timed:
         text += ["", f"Wall clock of the {len(timed)} timed cells (of {len(results)}), on the machine that ran them: "
                  f"training {_minutes(sum(t['train'] for t in timed))}, evaluation "
