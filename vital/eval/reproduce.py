@@ -33,9 +33,9 @@ from pathlib import Path
 from ..io import bags as bagfiles
 from ..io.collect import collect
 from ..models.policies.base import PAPER_MODALITIES as MODALITIES
+from ..models.config import resumable, to_json
 from ..models.pretraining.configuration_pretraining import make_config as pretrain_config
 from ..training.pretrain import pretrain
-from ..models.config import resumable, to_json
 from ..training.run_files import curve_paths, resume_path, run_files
 from ..training.train import make_config as train_config
 from ..training.train import train
