@@ -4,6 +4,7 @@ the encoders' weights. Real bags, real policies."""
 
 import dataclasses
 import math
+import os
 
 import numpy as np
 import pytest
@@ -150,3 +151,54 @@ def test_finetune_layer4_trains_the_last_stage_alone(small_bags, tmp_path):
                                   "tactile": np.zeros((240, 320, 3), np.float32), "ee_pos": np.array([0.5, 0, 0.2]),
                                   "gripper_width": 0.02})
     assert goal.shape == (4,) and np.all(np.isfinite(goal))
+
+
+def test_caches_keep_under_their_limit_dropping_the_least_recently_used(small_bags, tmp_path, monkeypatch):
+    """$VITAL_CACHE_GB bounds each cache folder: once over it, the entries used longest ago go
+    first, never one the run is using; a killed writer's partial entry goes when an hour old."""
+    from vital.data.dataset import Preprocessing, load_episodes, mark_used, prune_cache, store_entry
+
+    episodes = tmp_path / "episodes"
+    small = Preprocessing(cameras=("wrist",), image_size=(24, 32), tactile_size=(24, 32))
+    first = {e.key for e in load_episodes(small_bags, small, cache_dir=episodes)}
+    entry_bytes = max(sum(f.stat().st_size for f in (episodes / key).iterdir()) for key in first)
+    monkeypatch.setenv("VITAL_CACHE_GB", str(1.5 * entry_bytes / 2**30))  # room for one entry and a half
+    again = load_episodes(small_bags, small, cache_dir=episodes)  # all three in use: none removed
+    assert {e.key for e in again} == first == {p.name for p in episodes.iterdir()}
+    other = Preprocessing(cameras=("front",), image_size=(24, 32), tactile_size=(24, 32))
+    second = {e.key for e in load_episodes(small_bags, other, cache_dir=episodes)}
+    assert {p.name for p in episodes.iterdir()} == second  # the first set, used longest ago, went
+
+    root = tmp_path / "entries"  # by hand: which entries go, in which order
+    for name, used in (("a", 100), ("b", 300), ("c", 200), ("d", 400)):
+        store_entry(root / name, {"x": np.zeros(1000, np.float32)}, {})
+        os.utime(root / name / "done", (used, used))
+    mark_used(root / "a")  # used now: the newest
+    partial, fresh_partial, other_file = root / "e.tmp123", root / "f.tmp456", root / "notes.txt"
+    partial.mkdir(), fresh_partial.mkdir(), other_file.write_text("not an entry")
+    os.utime(partial, (0, 0))
+    size = sum(f.stat().st_size for f in (root / "a").iterdir())
+    lines = []
+    assert prune_cache(root, keep={"c"}, limit=2 * size, log=lines.append) == ["e.tmp123", "b", "d"]
+    assert sorted(p.name for p in root.iterdir()) == ["a", "c", "f.tmp456", "notes.txt"]
+    assert len(lines) == 1 and "removed 3 least recently used entries" in lines[0]
+    assert prune_cache(root, keep=set(), limit=2 * size) == []
+    monkeypatch.setenv("VITAL_CACHE_GB", "lots")
+    with pytest.raises(ValueError, match="VITAL_CACHE_GB='lots' is not a number of GiB"):
+        prune_cache(root, keep=set())
+
+
+def test_feature_cache_keeps_under_its_limit_and_keeps_what_the_run_uses(small_bags, tmp_path, monkeypatch):
+    config = make_config("act", "cpu", "visuotactile", overrides=TINY["act"] + ["cache_features=true"])
+    policy, _, train_eps, val_eps = setup("act", small_bags, config, tmp_path / "episodes")
+    root = tmp_path / "features"
+    old = {p.name for p in root.iterdir()}
+    monkeypatch.setenv("VITAL_CACHE_GB", "1e-9")  # smaller than any entry: only those in use stay
+    with torch.no_grad():
+        policy.vision_encoder.conv1.weight.add_(0.01)  # other encoders: other entries
+    messages = []
+    attach_features(policy, train_eps, tmp_path / "episodes", progress=False, log=messages.append)
+    kept = {p.name for p in root.iterdir()}
+    assert len(kept) == len(train_eps) and not kept & old
+    assert any(line.startswith(f"cache: removed {len(old)} least recently used entries of {root}") for line in messages)
+    assert all(np.isfinite(e.features["image_features"]).all() for e in train_eps)  # the run's own are intact

@@ -23,8 +23,10 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shutil
 import sys
+import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -274,6 +276,63 @@ def store_entry(folder: Path, arrays: dict[str, np.ndarray], done: dict) -> None
         shutil.rmtree(tmp)
 
 
+def cache_limit() -> int:
+    """Bytes each cache folder (episodes/, features/) may keep: $VITAL_CACHE_GB GiB, default 20."""
+    text = os.environ.get("VITAL_CACHE_GB", "20")
+    try:
+        gib = float(text)
+    except ValueError:
+        raise ValueError(f"VITAL_CACHE_GB={text!r} is not a number of GiB") from None
+    if not gib > 0:
+        raise ValueError(f"VITAL_CACHE_GB={text!r} must be above 0")
+    return int(gib * 2**30)
+
+
+def mark_used(folder: Path) -> None:
+    """Stamp a cache entry as just used: `prune_cache` removes the least recently used first."""
+    try:
+        os.utime(folder / "done")
+    except OSError:  # a read-only cache is used as it is
+        pass
+
+
+STALE_PARTIAL_S = 3600  # a partial entry (".tmp<pid>") this old was left by a killed writer
+
+
+def prune_cache(root: Path, keep: set[str], limit: int | None = None, log=None) -> list[str]:
+    """Remove the least recently used entries of the cache folder ``root`` until it holds at most
+    ``limit`` bytes (default `cache_limit`), never one named in ``keep`` (those the caller uses), and
+    partial entries left by killed writers; returns the names removed. Without it the cache grows with
+    every new set of demos or encoders until the disk is full (47 GiB of features by session 28)."""
+    limit = cache_limit() if limit is None else limit
+    entries, removed, now = [], [], time.time()
+    for folder in (sorted(root.iterdir()) if root.is_dir() else ()):
+        try:
+            if re.search(r"\.tmp\d+$", folder.name):
+                if now - folder.stat().st_mtime > STALE_PARTIAL_S:
+                    shutil.rmtree(folder, ignore_errors=True)
+                    removed.append(folder.name)
+                continue
+            used = (folder / "done").stat().st_mtime
+            size = sum(file.stat().st_size for file in folder.iterdir())
+        except OSError:  # not an entry, or removed by another process meanwhile
+            continue
+        entries.append((used, size, folder))
+    total = sum(size for _, size, _ in entries)
+    for _, size, folder in sorted(entries, key=lambda entry: entry[0]):
+        if total <= limit:
+            break
+        if folder.name in keep:
+            continue
+        shutil.rmtree(folder, ignore_errors=True)
+        total -= size
+        removed.append(folder.name)
+    if removed and log is not None:
+        log(f"cache: removed {len(removed)} least recently used entries of {root} to keep it under "
+            f"{limit / 2**30:.3g} GiB ($VITAL_CACHE_GB)")
+    return removed
+
+
 def load_episode(path: Path, prep: Preprocessing, cache_dir: Path | None = None) -> Episode:
     """One episode, decoded on first use and memory-mapped from the cache afterwards."""
     path = Path(path)
@@ -284,6 +343,8 @@ def load_episode(path: Path, prep: Preprocessing, cache_dir: Path | None = None)
         arrays = decode_bag(path, prep)
         store_entry(folder, {name: arrays[name] for name in _arrays(prep)},
                     {"bag": str(path), "preprocessing": json.loads(prep.key())})
+    else:
+        mark_used(folder)
     arrays = {name: np.load(folder / f"{name}.npy", mmap_mode="r") for name in _arrays(prep)}
     return Episode(name=str(path), facts=facts, from_cache=from_cache, key=folder.name, **arrays)
 
@@ -316,6 +377,8 @@ def load_episodes(root: Path, prep: Preprocessing, cache_dir: Path | None = None
         episodes.append(episode)
     if not episodes:
         raise ValueError(f"no usable episode bags under {root}")
+    prune_cache(cache_dir or default_cache_dir(), keep={episode.key for episode in episodes},
+                log=lambda line: print(line, file=sys.stderr))
     return episodes
 
 

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from .dataset import Episode, default_cache_dir, store_entry
+from .dataset import Episode, default_cache_dir, mark_used, prune_cache, store_entry
 
 CACHE_VERSION = 1
 NAMES = ("image_features", "tactile_features")
@@ -80,7 +80,7 @@ def attach_features(policy, episodes: list[Episode], cache_dir: Path | None = No
     digest = encoder_digest(policy)
     was_training = policy.training
     policy.eval()
-    computed = 0
+    computed, used = 0, set()
     bar = tqdm(episodes, desc="encoder features", unit="episode", disable=not progress)
     for episode in bar:
         if not episode.key:
@@ -93,11 +93,15 @@ def attach_features(policy, episodes: list[Episode], cache_dir: Path | None = No
             store_entry(folder, encode_episode(policy, episode),
                         {"episode": episode.name, "offset": episode.offset, "frames": len(episode), "encoders": digest})
             computed += 1
+        else:
+            mark_used(folder)
+        used.add(key)
         episode.features = {name: np.load(folder / f"{name}.npy", mmap_mode="r") for name in NAMES
                             if (folder / f"{name}.npy").is_file()}
     policy.train(was_training)
     if computed:
         log(f"encoder features: computed {computed} of {len(episodes)} episodes, cached under {root}")
+    prune_cache(root, keep=used, log=log)
     return episodes
 
 
