@@ -10,8 +10,8 @@ import torch
 
 import vital.eval.evaluate
 from vital.cli import main
-from vital.eval.curves import (CurvePoint, RolloutCheck, append_point, best_point, curve_from_checkpoints, plot_curve,
-                               read_curve, rollout_point)
+from vital.eval.curves import (CurvePoint, RolloutCheck, append_point, best_point, curve_from_checkpoints, kept_point,
+                               plot_curve, read_curve, rollout_point)
 from vital.training.run_files import curve_paths, run_snapshots, snapshot_path
 from vital.eval.evaluate import Trial, evaluate, summarize, wilson_interval
 
@@ -30,6 +30,17 @@ def same(a: CurvePoint, b: CurvePoint) -> bool:
     """Field by field, with nan equal to nan (a validation-free run's loss)."""
     return all(x == y or (isinstance(x, float) and math.isnan(x) and math.isnan(y))
                for x, y in zip(vars(a).values(), vars(b).values())) and vars(a).keys() == vars(b).keys()
+
+
+def test_the_kept_point_by_rule_best_or_last():
+    points = [point(100, 3), point(300, 1), point(200, 2)]
+    assert kept_point(points, "best").step == 100 and kept_point(points).step == 100
+    assert kept_point(points, "last").step == 300  # the last step's, whatever its success
+    assert kept_point([], "last") is None
+    with pytest.raises(ValueError, match="checkpoint rule 'newest': must be one of best, last"):
+        kept_point(points, "newest")
+    with pytest.raises(ValueError, match="RolloutCheck.keep must be one of best, last, got 'newest'"):
+        RolloutCheck("usb_plug", every=10, keep="newest")
 
 
 def test_best_point_is_the_highest_success_and_the_later_step_on_a_tie():
@@ -137,6 +148,16 @@ def test_recording_a_rollout_keeps_the_best_and_passes_the_device_only_where_tak
     monkeypatch.setattr(vital.eval.curves, "evaluate", evaluate_on)
     rollout_point(check, out, 50, 0.1, device="cuda:0")
     assert seen["device"] == "cuda:0"
+
+
+def test_recording_with_the_last_rule_keeps_each_new_step(tmp_path, monkeypatch):
+    outcomes = iter([2, 1, 0])
+    monkeypatch.setattr(vital.eval.curves, "evaluate", lambda path, task, **kwargs: _summary(next(outcomes)))
+    check, out = RolloutCheck("usb_plug", every=10, trials=2, workers=1, keep="last"), tmp_path / "dp.pt"
+    kept = [check.record(out, snapshot_path(out, s), s, 0.1, log=lambda *a: None)[1] for s in (10, 20, 30)]
+    assert [k.step for k in kept] == [10, 20, 30]  # 2/2, 1/2, 0/2: the last step each time, not the best
+    assert kept[-1].checkpoint == str(snapshot_path(out, 30))
+    assert best_point(read_curve(curve_paths(out)[0])).step == 10
 
 
 def test_snapshots_of_a_run_in_step_order(tmp_path):

@@ -11,8 +11,8 @@ from vital.eval.claims import CLAIMS, check, claims_table, judge
 from vital.cli import main
 from vital.eval.evaluate import Trial, summarize
 from vital.eval.grid_recipes import STACKING_TASKS, grid_recipe
-from vital.eval.reproduce import (Cell, cell_overrides, cells, load_results, overrides_for, report_table, reproduce,
-                                  trained_as_recipe, write_report)
+from vital.eval.reproduce import (Cell, cell_overrides, cells, kept_as_recipe, load_results, overrides_for,
+                                  report_table, reproduce, trained_as_recipe, write_report)
 from vital.io.collect import collect
 from vital.training.train import make_config as train_config
 
@@ -170,13 +170,37 @@ def test_a_recipe_grid_on_demos_of_its_own_and_not_on_others(small_bags, tmp_pat
     collect("usb_plug", 3, bags, height=48, width=64, dart_noise=0.0025, progress=False)
     lines = []
     results = reproduce("usb_plug", "cpu", bags=bags, runs=tmp_path / "runs", docs=docs, grid=grid, recipe="frozen",
-                        eval_every=3, log=lines.append, **kwargs)
-    assert results["act_vision_random"]["recipe"] == "frozen"
+                        eval_every=1, log=lines.append, **kwargs)
+    record = results["act_vision_random"]
+    assert record["recipe"] == "frozen"
     assert load_results(docs, "usb_plug", "cpu", "frozen") == results
     assert any("encoder features" in str(line) for line in lines)  # cache_features came from the recipe
     assert sorted(p.name for p in docs.iterdir()) == ["usb_plug_cpu_frozen.json", "usb_plug_cpu_frozen.md",
                                                       "usb_plug_cpu_frozen.png"]
     assert "Recipe frozen: issue 22's recipe" in (docs / "usb_plug_cpu_frozen.md").read_text()
+    # the recipe keeps the last step's weights: checks at steps 1, 2, 3 only draw the curve
+    assert [point["step"] for point in record["curve"]] == [1, 2, 3]
+    assert (record["checkpoint_rule"], record["train"]["best_step"]) == ("last", 3)
+
+    # a record that kept an earlier check (the rule before session 29) is trained again, its finished
+    # run (the same configuration: it would only resume) set aside first
+    store_path = docs / "usb_plug_cpu_frozen.json"
+    store = json.loads(store_path.read_text())
+    store["cells"]["act_vision_random"]["train"]["best_step"] = 1
+    del store["cells"]["act_vision_random"]["checkpoint_rule"]
+    store_path.write_text(json.dumps(store))
+    report = write_report("usb_plug", "cpu", docs, recipe="frozen").read_text()
+    assert "the recipe's rule (last) keeps step 3 of its curve, not the step kept †" in report
+    assert "kept checkpoint: step 1 (the best rollout check;" in report
+    lines.clear()
+    again = reproduce("usb_plug", "cpu", bags=bags, runs=tmp_path / "runs", docs=docs, grid=grid, recipe="frozen",
+                      eval_every=1, log=lines.append, **kwargs)["act_vision_random"]
+    assert "act_vision_random: its record kept the checkpoint of step 1, the recipe's rule (last) keeps step 3: " \
+           "trained again" in lines
+    assert (tmp_path / "runs" / "superseded" / "act_vision_random" / "act_vision_random.pt.resume.pt").is_file()
+    assert (again["checkpoint_rule"], again["train"]["best_step"]) == ("last", 3)
+    assert not again["seconds"]["resumed"]
+    assert "†" not in (docs / "usb_plug_cpu_frozen.md").read_text()
 
 
 def test_a_cell_trained_with_other_overrides_than_its_recipes_is_marked_and_not_judged(tmp_path):
@@ -199,6 +223,27 @@ def test_a_cell_trained_with_other_overrides_than_its_recipes_is_marked_and_not_
     assert "| diffusion | vision | 0% [0, 16] † | 75% [53, 89] |" in report
     assert "not run: diffusion_vision_random |" in report  # the claim waits for a cell of the recipe's
     assert report.count("not the recipe's now †") == 1 and "left out of the chart and the claims" in report
+
+
+def test_a_cell_counts_for_a_rule_when_it_kept_the_step_that_rule_keeps():
+    """Records of the frozen recipe's grids before it kept the last step (no ``checkpoint_rule``):
+    one that kept its last check counts, one that kept an earlier, better check does not; without
+    a curve (kept by validation loss) the rule does not apply."""
+    frozen, profile = grid_recipe("frozen"), grid_recipe("profile")
+    assert (frozen.keep, profile.keep) == ("last", "best") and "kept checkpoint: the last step" in frozen.describe("usb_plug")
+    curve = [{"step": 5000, "trials": 10, "successes": 9, "success_rate": 0.9, "wilson_low": 0.6, "wilson_high": 0.98,
+              "stages": {}, "val_loss": None, "mean_length": 200.0, "checkpoint": "a.step0005000.pt"},
+             {"step": 10000, "trials": 10, "successes": 7, "success_rate": 0.7, "wilson_low": 0.4, "wilson_high": 0.89,
+              "stages": {}, "val_loss": None, "mean_length": 220.0, "checkpoint": "a.step0010000.pt"}]
+    cell = Cell("diffusion", "vision", "vital")
+    base = {"cell": cell.__dict__, "train_overrides": cell_overrides(frozen, "rect_stack", "diffusion"), "curve": curve}
+    early, last = ({**base, "train": {"best_step": step}} for step in (5000, 10000))
+    assert not kept_as_recipe(early, frozen) and kept_as_recipe(early, profile)
+    assert kept_as_recipe(last, frozen) and not kept_as_recipe(last, profile)
+    assert not trained_as_recipe(early, frozen, "rect_stack") and trained_as_recipe(last, frozen, "rect_stack")
+    assert kept_as_recipe({**early, "curve": None}, frozen)
+    with pytest.raises(ValueError, match="keep must be one of best, last, got 'newest'"):
+        dataclasses.replace(frozen, keep="newest")
 
 
 def test_grid_order_and_override_prefixes():

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from ..eval.grid_recipes import DEFAULT_GRID_RECIPE, GRID_RECIPES, grid_recipe
+from ..eval.protocol import KEEP_RULES
 from .common import add_device, first_process, print_json, task_name
 
 
@@ -60,14 +61,14 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
         task = args.eval_task or recorded_task(Path(args.bags))
         rollouts = RolloutCheck(task=task, every=args.eval_every, trials=args.eval_trials, noise=args.eval_noise,
-                                pad=args.eval_pad, workers=args.eval_workers)
+                                pad=args.eval_pad, workers=args.eval_workers, keep=args.keep)
     metrics = train(args.policy, Path(args.bags), config, Path(args.out), cache_dir=Path(args.cache) if args.cache else None,
                     device=args.device, rollouts=rollouts, loader_workers=args.loader_workers,
                     tensorboard=not args.no_tensorboard, keep_snapshots=args.keep_snapshots)
     if first_process():
         if rollouts is not None:
-            print(f"{args.policy} ({args.modality}): best rollout success {metrics.get('best_success_rate', 0.0):.2f} "
-                  f"at step {metrics.get('best_step')}; checkpoint {args.out}, curve {metrics.get('curve')}")
+            print(f"{args.policy} ({args.modality}): kept ({args.keep}) step {metrics.get('best_step')}, rollout "
+                  f"success {metrics.get('best_success_rate', 0.0):.2f}; checkpoint {args.out}, curve {metrics.get('curve')}")
         else:
             print(f"{args.policy} ({args.modality}): best validation loss {metrics.get('best_val_loss', float('nan')):.4f} "
                   f"at step {metrics.get('best_step')}; checkpoint {args.out}")
@@ -236,8 +237,11 @@ def add_commands(sub, bench_sub) -> None:
     tr.add_argument("--cache")
     add_device(tr, loader=True)
     tr.add_argument("--eval-every", type=int, metavar="N",
-                    help="roll the policy out in the lab every N steps (and at the end); keep the checkpoint with "
-                    "the highest success; curve in OUT.curve.csv / .png")
+                    help="roll the policy out in the lab every N steps (and at the end); keep the checkpoint "
+                    "--keep chooses; curve in OUT.curve.csv / .png")
+    tr.add_argument("--keep", choices=KEEP_RULES, default="best",
+                    help="with --eval-every, the checkpoint kept as OUT: best (the highest rollout success, the later "
+                    "step on a tie; default) or last (the last step's weights, the checks only drawing the curve)")
     tr.add_argument("--eval-trials", type=int, default=20, metavar="K", help="trials per rollout check (default: 20)")
     tr.add_argument("--eval-task", type=task_name, help="task to roll out in (default: the one the bags record)")
     tr.add_argument("--eval-noise", type=float, default=0.0025, help="goal noise std (m) of the checks (paper: 0.0025)")

@@ -1,4 +1,4 @@
-"""Learning curves from rollouts, and the checkpoint kept as best chosen by rollout success.
+"""Learning curves from rollouts, and the checkpoint a run keeps by them.
 
 Every ``every`` training steps the policy's snapshot is rolled out in the lab with the paper's
 protocol (`vital.eval.evaluate.evaluate`: goal noise, the test gel pad, seeded trials, in worker
@@ -6,8 +6,12 @@ processes) and the result becomes one `CurvePoint`: success rate with its Wilson
 many trials reached each of the task's milestones, the validation loss at that step, the mean
 episode length and the snapshot file evaluated. Points go to ``<out>.curve.csv`` (one row each,
 rewritten atomically, so the file stays valid when a run is killed and resumed) and are drawn in
-``<out>.curve.png``. The best point is the one with the highest success rate, the later step on a
-tie (more training at the same success).
+``<out>.curve.png``. The run keeps one point's checkpoint as its output, by the check's rule
+(``keep``): ``best``, the highest success rate, the later step on a tie (more training at the same
+success); or ``last``, the last step's weights, the checks only drawing the curve. A check of 10
+trials is too coarse to choose between checkpoints by (its Wilson interval at 7/10 is [0.40, 0.89]):
+the best of two such checks kept a rect_stack DP cell's step 5000 on 9/10 against 7/10 at 10000, and
+on 40 protocol trials the step-10000 weights stacked 36 to its 26 (docs/results/recipe.md, session 28).
 
 The curve's trial seeds start at 5000: apart from the demos' (0, 1, ...) and `vital eval`'s
 (1000, ...), so that choosing a checkpoint on the curve never tunes on the final evaluation's seeds.
@@ -32,7 +36,7 @@ from sim_bridge.tasks import TASKS
 from ..models.config import load_saved
 from ..training.run_files import curve_paths
 from .evaluate import evaluate
-from .protocol import CURVE_SEED, PADS
+from .protocol import CURVE_SEED, KEEP_RULES, PADS
 
 STAGE_PREFIX = "stage_"
 FIELDS = ("step", "trials", "successes", "success_rate", "wilson_low", "wilson_high", "val_loss", "mean_length",
@@ -58,6 +62,8 @@ class RolloutCheck:
     workers: evaluation worker processes (default 2).
     overrides: deployment settings the rollouts run the checkpoints with (``key=value``, as
         `vital eval --set`; default none: each checkpoint's own).
+    keep: which checkpoint the run keeps (`kept_point`): ``best`` (default: the highest success, the
+        later step on a tie) or ``last`` (the last step's weights; the checks draw the curve only).
     """
 
     task: str
@@ -69,6 +75,7 @@ class RolloutCheck:
     max_steps: int = 300
     workers: int = 2
     overrides: tuple[str, ...] = ()
+    keep: str = "best"
 
     def __post_init__(self) -> None:
         if self.task not in TASKS:
@@ -82,6 +89,8 @@ class RolloutCheck:
             raise ValueError(f"RolloutCheck.noise must be a finite std >= 0 (m), got {self.noise!r}")
         if self.pad not in PADS:
             raise ValueError(f"RolloutCheck.pad must be one of {', '.join(PADS)}, got {self.pad!r}")
+        if self.keep not in KEEP_RULES:
+            raise ValueError(f"RolloutCheck.keep must be one of {', '.join(KEEP_RULES)}, got {self.keep!r}")
 
     def protocol(self) -> dict:
         """The fields that make two curves comparable (for records beside the curve)."""
@@ -93,20 +102,21 @@ class RolloutCheck:
                title: str = "", log=print) -> tuple[CurvePoint, CurvePoint]:
         """What the training loop does at an evaluation step: roll ``snapshot`` out, add its point to
         <out>.curve.csv (read afresh, so a resumed run continues its curve), redraw <out>.curve.png;
-        returns (the new point, the curve's best point). The checkpoint to keep as ``out`` is
-        ``best.checkpoint``: the new snapshot when ``best.step == step``, and an earlier one when a
-        resumed run re-evaluated the step that had been best and it did worse this time."""
+        returns (the new point, the point the run keeps by ``keep``). The checkpoint to keep as
+        ``out`` is ``kept.checkpoint``: the new snapshot when ``kept.step == step``, and (rule
+        ``best``) an earlier one when a resumed run re-evaluated the step that had been best and it
+        did worse this time."""
         csv_path, png_path = curve_paths(out)
         point = rollout_point(self, snapshot, step, val_loss, device)
         append_point(csv_path, point)
         points = read_curve(csv_path)
-        plot_curve(points, png_path, title or Path(out).stem)
-        best = best_point(points)
+        plot_curve(points, png_path, title or Path(out).stem, self.keep)
+        kept = kept_point(points, self.keep)
         log(f"step {step}: rollout success {point.successes}/{point.trials} "
             f"[{point.wilson_low:.2f}, {point.wilson_high:.2f}]"
             + "".join(f", {name} {count}" for name, count in point.stages.items())
-            + f"; best so far step {best.step} ({best.successes}/{best.trials})")
-        return point, best
+            + f"; kept ({self.keep}): step {kept.step} ({kept.successes}/{kept.trials})")
+        return point, kept
 
 
 @dataclass(frozen=True)
@@ -231,12 +241,23 @@ def best_point(points) -> CurvePoint | None:
     return max(points, key=lambda p: (p.success_rate, p.step)) if points else None
 
 
+def kept_point(points, keep: str = "best") -> CurvePoint | None:
+    """The point whose checkpoint a run keeps by the rule ``keep`` (`KEEP_RULES`): ``best_point``,
+    or the last step's; None for no points."""
+    if keep not in KEEP_RULES:
+        raise ValueError(f"checkpoint rule {keep!r}: must be one of {', '.join(KEEP_RULES)}")
+    points = list(points)
+    if keep == "best" or not points:
+        return best_point(points)
+    return max(points, key=lambda p: p.step)
+
+
 # --- the figure ----------------------------------------------------------------------------------
 
-def plot_curve(points, png_path, title: str = "") -> None:
+def plot_curve(points, png_path, title: str = "", keep: str = "best") -> None:
     """Rollout success rate with its Wilson 95% band against the training step (left axis), the
     fraction of trials that reached each task milestone (dotted, left axis), the validation loss
-    (right axis) and a star on the best point."""
+    (right axis) and a star on the point kept by the rule ``keep``."""
     from matplotlib.figure import Figure  # no pyplot: no global state, no display needed (Agg canvas)
 
     points = sorted(points, key=lambda p: p.step)
@@ -273,10 +294,10 @@ def plot_curve(points, png_path, title: str = "") -> None:
                                marker=".", color=colours[k % len(colours)], linewidth=1.2,
                                label=f"reached {name.replace('_', ' ')}")
             handles.append(stage)
-        best = best_point(points)
-        (star,) = ax.plot([best.step], [best.success_rate], "*", color="gold", markeredgecolor="black",
+        kept = kept_point(points, keep)
+        (star,) = ax.plot([kept.step], [kept.success_rate], "*", color="gold", markeredgecolor="black",
                           markersize=15, zorder=5,
-                          label=f"best: step {best.step} ({best.successes}/{best.trials})")
+                          label=f"kept ({keep}): step {kept.step} ({kept.successes}/{kept.trials})")
         handles.append(star)
         losses = [(p.step, p.val_loss) for p in points if math.isfinite(p.val_loss)]
         if losses:
@@ -316,5 +337,5 @@ def curve_from_checkpoints(check: RolloutCheck, checkpoints: list[Path], out_csv
         log(f"step {step}: rollout success {point.successes}/{point.trials} "
             f"[{point.wilson_low:.2f}, {point.wilson_high:.2f}] ({path})")
     points = read_curve(csv_path)
-    plot_curve(points, csv_path.with_suffix(".png"), f"{check.task}: {csv_path.stem}")
+    plot_curve(points, csv_path.with_suffix(".png"), f"{check.task}: {csv_path.stem}", check.keep)
     return points

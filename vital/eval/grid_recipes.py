@@ -11,11 +11,17 @@ and each policy's cells get beyond the profile's settings, per task.
   denoises goals relative to the EE in batches of 32 (session 27: pooled layer4 at batch 8 stacked
   0/20 on rect_stack). Random and VITaL encoders are frozen alike, so each pair of cells gets the
   same compute; the paper fine-tunes both, so here pretraining's gain is what the features carry.
+  Each cell keeps its last step's weights (``keep="last"``; its two rollout checks draw the curve):
+  until session 29 it kept the better of the two 10-trial checks, which chose the last step in 21
+  of the 22 cells run by then and, in the 22nd (rect_stack DP vision, VITaL), step 5000 on 9/10
+  against 7/10, whose weights then stacked 26 of 40 protocol trials to the last step's 36
+  (docs/results/recipe.md, session 28). A record kept by the old rule counts as the recipe's when
+  the checkpoint it kept is the last step's.
 
-A cell's record keeps the training overrides it was run with (``train_overrides``): `vital
-reproduce` trains again a cell recorded with other ones than the run gives, and until then the
-report marks a cell trained with other ones than its recipe's and leaves it out of the chart and
-the claims.
+A cell's record keeps the training overrides it was run with (``train_overrides``) and the step of
+the checkpoint it kept: `vital reproduce` trains again a cell recorded with other overrides than the
+run gives, or whose kept checkpoint is not the one the recipe's rule (``keep``) keeps on its curve,
+and until then the report marks it and leaves it out of the chart and the claims.
 
 Files: a grid of recipe R is docs/results/<task>_<profile>_<R>.json (.md, .png), its runs under
 runs/reproduce/<task>_<profile>_<R>; the ``profile`` recipe keeps the names without the suffix.
@@ -24,6 +30,8 @@ runs/reproduce/<task>_<profile>_<R>; the ``profile`` recipe keeps the names with
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+
+from .protocol import KEEP_RULES
 
 STACKING_TASKS = ("cube_stack", "rect_stack")
 
@@ -40,6 +48,12 @@ class GridRecipe:
     train: tuple[str, ...] = ()                      # every task
     train_by_task: dict = field(default_factory=dict)  # task -> more train overrides
     checks: int = 4                                  # rollout checks per cell's training (at steps/checks, ...)
+    keep: str = "best"                               # the checkpoint a cell keeps (`vital.eval.curves.kept_point`)
+
+    def __post_init__(self) -> None:
+        if self.keep not in KEEP_RULES:
+            raise ValueError(f"grid recipe {self.name!r}: keep must be one of {', '.join(KEEP_RULES)}, "
+                             f"got {self.keep!r}")
 
     def train_overrides(self, task: str) -> list[str]:
         return [*self.train, *self.train_by_task.get(task, ())]
@@ -56,6 +70,7 @@ class GridRecipe:
             parts.append("pretraining: " + " ".join(self.pretrain))
         if self.train_overrides(task):
             parts.append("training: " + " ".join(self.train_overrides(task)))
+        parts.append(f"kept checkpoint: {'the last step' if self.keep == 'last' else 'the best rollout check'}")
         return "; ".join(parts)
 
 
@@ -70,7 +85,7 @@ GRID_RECIPES = {
         train_by_task={task: ("act:keypoints=32", "act:keypoint_layer=1", "act:ensemble_k=0.01",
                               "diffusion:relative_actions=true", "diffusion:keypoints=32",
                               "diffusion:keypoint_layer=1", "diffusion:batch_size=32") for task in STACKING_TASKS},
-        checks=2),
+        checks=2, keep="last"),
 }
 DEFAULT_GRID_RECIPE = "profile"
 

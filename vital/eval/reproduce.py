@@ -40,7 +40,7 @@ from ..training.run_files import curve_paths, resume_path, run_files
 from ..training.train import make_config as train_config
 from ..training.train import train
 from .claims import PAPER, PAPER_STRAIN_CHANGE, claims_table, signed_percent
-from .curves import RolloutCheck, read_curve
+from .curves import CurvePoint, RolloutCheck, kept_point, read_curve
 from .evaluate import evaluate
 from .grid_recipes import DEFAULT_GRID_RECIPE, GridRecipe, grid_recipe
 
@@ -123,9 +123,9 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
 
     Each cell's training is rolled out every ``eval_every`` steps (None: the recipe's number of
     checks spread over its steps; 0: never, keeping the lowest validation loss) with ``eval_trials``
-    trials on the curve's own seeds (`vital.eval.curves`, 5000..), and the checkpoint with the
-    highest rollout success is the one evaluated on the protocol's seeds (1000..); the curve goes
-    into the cell's record."""
+    trials on the curve's own seeds (`vital.eval.curves`, 5000..), and the checkpoint the recipe's
+    rule keeps (``keep``: the highest rollout success, or the last step's) is the one evaluated on
+    the protocol's seeds (1000..); the curve goes into the cell's record."""
     chosen = grid_recipe(recipe)
     runs = Path(runs or default_runs(task, profile, recipe))
     grid = cells() if grid is None else grid
@@ -133,7 +133,7 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
     store = load_store(store_path)
     protocol = {"task": task, "trials": trials, "noise": noise, "pad": pad, "max_steps": max_steps}
     settings = {cell.name: cell_overrides(chosen, task, cell.policy, train_overrides) for cell in grid}
-    todo, superseded = [], set()
+    todo, superseded = [], {}  # superseded: cell name -> whether its old run's files must go aside
     for cell in grid:
         recorded = store["cells"].get(cell.name)
         if recorded is None or recorded.get("protocol") != protocol:
@@ -142,7 +142,12 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
             log(f"{cell.name}: recorded with the training overrides {recorded.get('train_overrides')}, "
                 f"this run gives {settings[cell.name]}: trained again")
             todo.append(cell)
-            superseded.add(cell.name)
+            superseded[cell.name] = False
+        elif not kept_as_recipe(recorded, chosen):
+            log(f"{cell.name}: its record kept the checkpoint of step {recorded['train'].get('best_step')}, the "
+                f"recipe's rule ({chosen.keep}) keeps step {_rule_step(recorded, chosen)}: trained again")
+            todo.append(cell)
+            superseded[cell.name] = True  # the same configuration: its finished run would only resume
         else:
             log(f"{cell.name}: evaluated already ({store_path}), skipped")
     if todo:
@@ -163,10 +168,10 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
             config = train_config(cell.policy, profile, cell.modality, encoders if cell.init == "vital" else None,
                                   settings[cell.name])
             if cell.name in superseded:
-                _set_aside_other_run(checkpoint, config, log)
+                _set_aside_other_run(checkpoint, config, log, always=superseded[cell.name])
             every = max(1, config.steps // chosen.checks) if eval_every is None else eval_every
             check = (RolloutCheck(task=task, every=every, trials=eval_trials, noise=noise, pad=pad,
-                                  max_steps=max_steps, workers=workers) if every else None)
+                                  max_steps=max_steps, workers=workers, keep=chosen.keep) if every else None)
             resumed = resume_path(checkpoint).is_file()  # its wall clock then counts only the rest
             started = time.monotonic()
             metrics = train(cell.policy, folder, config, checkpoint, cache_dir=cache_dir, log=log, device=device,
@@ -182,6 +187,7 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
                           train=_strict(metrics),
                           encoders=pretraining if cell.init == "vital" else None, command=command,
                           curve=curve, curve_protocol=check.protocol() if check else None,
+                          checkpoint_rule=check.keep if check else "validation",
                           # this run's wall clock: a training resumed from its resume file counts only its rest
                           seconds={"train": round(trained - started, 1), "evaluate": round(time.monotonic() - trained, 1),
                                    "resumed": resumed})
@@ -192,11 +198,12 @@ def reproduce(task: str, profile: str, bags: Path = Path("bags"), runs: Path | N
     return {cell.name: stored[cell.name] for cell in grid}
 
 
-def _set_aside_other_run(checkpoint: Path, config, log) -> None:
+def _set_aside_other_run(checkpoint: Path, config, log, always: bool = False) -> None:
     """Before a recorded cell trains again with other overrides, the files of its run with the old
     ones go to <runs>/superseded/<cell>/ (kept, not lost): its resume state would refuse the new
     configuration and its curve would mix with the new run's. A half-done run of the new overrides
-    (a retraining interrupted) is left to resume."""
+    (a retraining interrupted) is left to resume, unless ``always`` (a cell trained again for the
+    checkpoint rule: a run of the same configuration, finished, would only resume)."""
     import torch
 
     made = None
@@ -207,7 +214,7 @@ def _set_aside_other_run(checkpoint: Path, config, log) -> None:
             except Exception:  # noqa: BLE001 - unreadable: not a run to resume either
                 made = ""
             break
-    if made is None or (made and resumable(made) == resumable(to_json(config))):
+    if made is None or (not always and made and resumable(made) == resumable(to_json(config))):
         return
     aside = checkpoint.parent / "superseded" / checkpoint.stem
     shutil.rmtree(aside, ignore_errors=True)
@@ -277,10 +284,36 @@ def cell_overrides(recipe: GridRecipe, task: str, policy: str, extra: list[str] 
 
 def trained_as_recipe(record: dict, recipe: GridRecipe, task: str) -> bool:
     """Whether a cell's record was trained with the overrides ``recipe`` gives its policy now (and
-    perhaps `--train-set` ones after them); the report shows one that was not, but neither charts
-    nor judges it."""
+    perhaps `--train-set` ones after them) and kept the checkpoint its rule keeps; the report shows
+    one that was not, but neither charts nor judges it."""
+    return overrides_as_recipe(record, recipe, task) and kept_as_recipe(record, recipe)
+
+
+def overrides_as_recipe(record: dict, recipe: GridRecipe, task: str) -> bool:
+    """Whether a cell's record was trained with the overrides ``recipe`` gives its policy now (and
+    perhaps `--train-set` ones after them)."""
     now = cell_overrides(recipe, task, record["cell"]["policy"])
     return record.get("train_overrides", [None])[:len(now)] == now
+
+
+def _rule_of(record: dict) -> str:
+    """How a cell's record chose its checkpoint (records before session 29 do not say: the best check)."""
+    rule = record.get("checkpoint_rule") or ("best" if record.get("curve") else "validation")
+    return {"best": "the best rollout check", "last": "the last step", "validation": "the lowest validation loss"}[rule]
+
+
+def _rule_step(record: dict, recipe: GridRecipe) -> int | None:
+    """The step whose checkpoint ``recipe``'s rule keeps on the record's curve (None: no curve)."""
+    kept = kept_point([CurvePoint(**point) for point in record.get("curve") or []], recipe.keep)
+    return kept.step if kept else None
+
+
+def kept_as_recipe(record: dict, recipe: GridRecipe) -> bool:
+    """Whether the checkpoint a cell's record evaluated is the one ``recipe``'s rule keeps on its
+    curve: a cell kept by another rule still counts when both rules keep the same step (and one
+    trained without checks, kept by validation loss, is not judged here)."""
+    rule_step = _rule_step(record, recipe)
+    return rule_step is None or record.get("train", {}).get("best_step") == rule_step
 
 
 def overrides_for(policy: str, overrides: list[str] | None) -> list[str]:
@@ -418,8 +451,9 @@ def write_report(task: str, profile: str, docs: Path, command: str = "", runs: P
                  "brackets.", ""]
     text += [report_table(task, results, stale), ""]
     if stale:
-        text += ["† trained with other overrides than the recipe gives now (under Cells): left out of the chart "
-                 "and the claims until `vital reproduce` trains it again.", ""]
+        text += ["† trained with other overrides than the recipe gives now, or kept another checkpoint than its "
+                 "rule keeps (under Cells): left out of the chart and the claims until `vital reproduce` trains "
+                 "it again.", ""]
     text += [f"![success rates]({name}.png)", "",
              "## The paper's claims, checked", "",
              "Success compared by Fisher's exact test, strain by the Mann-Whitney U test on the per-trial "
@@ -434,13 +468,16 @@ def write_report(task: str, profile: str, docs: Path, command: str = "", runs: P
         encoders = r.get("encoders")
         text.append(f"- `{cell_name}`: {r['success_rate'] * r['trials']:.0f}/{r['trials']}, mean length "
                     f"{r['mean_episode_length']:.0f} steps, failures: {reasons}; trials that reached: {reached}; "
-                    f"best validation loss {train.get('best_val_loss', float('nan')):.4f} at step {train.get('best_step')}"
+                    f"kept checkpoint: step {train.get('best_step')} ({_rule_of(r)}; "
+                    f"validation loss {train.get('best_val_loss', float('nan')):.4f})"
                     + (f"; encoders' retrieval top-1 {encoders['retrieval_top1_after']:.3f}" if encoders else "")
                     + (f"; wall clock: training {_minutes(r['seconds']['train'])} (loading and rollout checks "
                        f"included{_resumed(r['seconds'])}), evaluation {_minutes(r['seconds']['evaluate'])}"
                        if r.get("seconds") else "")
                     + (f"; trained with the overrides {r.get('train_overrides', 'not recorded')}, not the "
-                       f"recipe's now †" if cell_name in stale else ""))
+                       f"recipe's now †" if not overrides_as_recipe(r, chosen, task) else "")
+                    + (f"; the recipe's rule ({chosen.keep}) keeps step {_rule_step(r, chosen)} of its curve, "
+                       f"not the step kept †" if not kept_as_recipe(r, chosen) else ""))
     timed = [r["seconds"] for r in results.values() if r.get("seconds") and not r["seconds"].get("resumed")]
     if timed:
         text += ["", f"Wall clock of the {len(timed)} timed cells (of {len(results)}), on the machine that ran them: "

@@ -9,7 +9,8 @@ by a DataLoader (`vital.training.loader`). Validation loss on held-out episodes 
 The best checkpoint is kept in ``--out`` (config, statistics and CPU weights, loadable with
 torch.load(weights_only=True) on any machine): by default the lowest validation loss; with rollout
 checks (``--eval-every N --eval-trials K``, `vital.eval.curves`) the highest rollout success in the lab,
-ties going to the later step, with the curve in ``<out>.curve.csv`` / ``.png``. The latest state
+ties going to the later step (``--keep best``), or the last step's weights (``--keep last``), with
+the curve in ``<out>.curve.csv`` / ``.png``. The latest state
 is in ``<out>.resume.pt`` (resume by running the same command again); a CSV log and TensorBoard
 event files (``<out>.tb/``) go beside them. Runs on ``--device`` (CUDA with bf16 / fp16 autocast,
 or the CPU in fp32) and under torchrun with DDP.
@@ -292,7 +293,8 @@ def train(policy_name: str, bags: Path, config, out: Path, cache_dir: Path | Non
     """Train (or resume) a policy; returns its metrics (also stored in the checkpoint).
 
     ``device``: auto|cpu|cuda|cuda:N. ``rollouts``: a `vital.eval.curves.RolloutCheck`; with it the
-    kept checkpoint is the one with the highest rollout success. ``loader_workers``: DataLoader
+    kept checkpoint is the one its rule (``keep``) chooses on the curve: the highest rollout success,
+    or the last step's. ``loader_workers``: DataLoader
     worker processes (None: `vital.training.loader.default_workers`). ``keep_snapshots``: keep every rolled-out
     snapshot (<out stem>.stepNNNNNNN.pt) rather than only the best, for `vital curve --run`."""
     cls = policy_class(policy_name)
@@ -352,7 +354,8 @@ def train(policy_name: str, bags: Path, config, out: Path, cache_dir: Path | Non
             save_atomically(state, resume_at)
 
     def check_rollouts(step: int, val_loss: float) -> None:
-        """Roll the current model out (`vital.eval.curves`); keep it as ``out`` if it is the best so far."""
+        """Roll the current model out (`vital.eval.curves`); keep it as ``out`` if the check's rule
+        (``rollouts.keep``: the best so far, or the last) keeps this step."""
         if main:
             snapshot = snapshot_path(out, step)
             save_policy(snapshot, evaluated_model(), {**metrics, "last_step": step, "val_loss": val_loss})
@@ -360,7 +363,7 @@ def train(policy_name: str, bags: Path, config, out: Path, cache_dir: Path | Non
                                            title=f"{cls.name} {config.modality} ({out.stem})", log=bar.write)
             training_log.scalars(step, {"rollout/success_rate": point.success_rate})
             metrics.update(rollout_success_rate=point.success_rate, curve=str(curve))
-            if chosen.step == step:  # the best so far: ``out`` gets it, with the metrics that say so
+            if chosen.step == step:  # kept by the rule: ``out`` gets it, with the metrics that say so
                 metrics.update(best_step=step, best_success_rate=point.success_rate, best_val_loss=val_loss)
                 kept = out.with_name(out.name + ".tmp")
                 save_policy(kept, evaluated_model(), {**metrics, "last_step": step, "val_loss": val_loss})
