@@ -156,7 +156,7 @@ def test_finetune_layer4_trains_the_last_stage_alone(small_bags, tmp_path):
 def test_caches_keep_under_their_limit_dropping_the_least_recently_used(small_bags, tmp_path, monkeypatch):
     """$VITAL_CACHE_GB bounds each cache folder: once over it, the entries used longest ago go
     first, never one the run is using; a killed writer's partial entry goes when an hour old."""
-    from vital.data.dataset import Preprocessing, load_episodes, mark_used, prune_cache, store_entry
+    from vital.data.dataset import Preprocessing, load_episodes, mark_used, partial_entry, prune_cache, store_entry
 
     episodes = tmp_path / "episodes"
     small = Preprocessing(cameras=("wrist",), image_size=(24, 32), tactile_size=(24, 32))
@@ -181,7 +181,9 @@ def test_caches_keep_under_their_limit_dropping_the_least_recently_used(small_ba
     lines = []
     assert prune_cache(root, keep={"c"}, limit=2 * size, log=lines.append) == ["e.tmp123", "b", "d"]
     assert sorted(p.name for p in root.iterdir()) == ["a", "c", "f.tmp456", "notes.txt"]
-    assert len(lines) == 1 and "removed 3 least recently used entries" in lines[0]
+    assert lines[0] == f"cache: removed 1 partial entries of {root} left by killed writers"
+    assert len(lines) == 2 and lines[1].startswith(f"cache: removed 2 least recently used entries of {root}")
+    assert partial_entry(root / "a").name == f"a.tmp{os.getpid()}"  # the name prune_cache knows as partial
     assert prune_cache(root, keep=set(), limit=2 * size) == []
     monkeypatch.setenv("VITAL_CACHE_GB", "lots")
     with pytest.raises(ValueError, match="VITAL_CACHE_GB='lots' is not a number of GiB"):

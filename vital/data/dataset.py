@@ -252,11 +252,19 @@ class CacheUnwritable(OSError):
         return str(self.args[-1])
 
 
+PARTIAL = re.compile(r".+\.tmp\d+")  # a partial entry's name: <entry>.tmp<pid of its writer>
+
+
+def partial_entry(folder: Path) -> Path:
+    """The folder this process writes the cache entry ``folder`` into before renaming it (`PARTIAL`)."""
+    return folder.with_name(f"{folder.name}.tmp{os.getpid()}")
+
+
 def store_entry(folder: Path, arrays: dict[str, np.ndarray], done: dict) -> None:
     """Write a cache entry atomically: the arrays as .npy files and a "done" file holding ``done``
     (JSON), in a temporary folder renamed to ``folder``; readers trust only folders with "done".
     CacheUnwritable if the folder's disk is full or read-only (the partial entry is removed)."""
-    tmp = folder.with_name(folder.name + f".tmp{os.getpid()}")
+    tmp = partial_entry(folder)
     shutil.rmtree(tmp, ignore_errors=True)
     try:
         tmp.mkdir(parents=True)
@@ -296,7 +304,7 @@ def mark_used(folder: Path) -> None:
         pass
 
 
-STALE_PARTIAL_S = 3600  # a partial entry (".tmp<pid>") this old was left by a killed writer
+STALE_PARTIAL_S = 3600  # a partial entry (`PARTIAL`) this old was left by a killed writer
 
 
 def prune_cache(root: Path, keep: set[str], limit: int | None = None, log=None) -> list[str]:
@@ -305,13 +313,13 @@ def prune_cache(root: Path, keep: set[str], limit: int | None = None, log=None) 
     partial entries left by killed writers; returns the names removed. Without it the cache grows with
     every new set of demos or encoders until the disk is full (47 GiB of features by session 28)."""
     limit = cache_limit() if limit is None else limit
-    entries, removed, now = [], [], time.time()
+    entries, partials, removed, now = [], [], [], time.time()
     for folder in (sorted(root.iterdir()) if root.is_dir() else ()):
         try:
-            if re.search(r"\.tmp\d+$", folder.name):
+            if PARTIAL.fullmatch(folder.name):
                 if now - folder.stat().st_mtime > STALE_PARTIAL_S:
                     shutil.rmtree(folder, ignore_errors=True)
-                    removed.append(folder.name)
+                    partials.append(folder.name)
                 continue
             used = (folder / "done").stat().st_mtime
             size = sum(file.stat().st_size for file in folder.iterdir())
@@ -327,10 +335,12 @@ def prune_cache(root: Path, keep: set[str], limit: int | None = None, log=None) 
         shutil.rmtree(folder, ignore_errors=True)
         total -= size
         removed.append(folder.name)
-    if removed and log is not None:
+    if log is not None and partials:
+        log(f"cache: removed {len(partials)} partial entries of {root} left by killed writers")
+    if log is not None and removed:
         log(f"cache: removed {len(removed)} least recently used entries of {root} to keep it under "
             f"{limit / 2**30:.3g} GiB ($VITAL_CACHE_GB)")
-    return removed
+    return [*partials, *removed]
 
 
 def load_episode(path: Path, prep: Preprocessing, cache_dir: Path | None = None) -> Episode:

@@ -1,7 +1,8 @@
 """The last weights of a finished training run, as a policy checkpoint of their own.
 
-When rollout checks choose the checkpoint (`vital train --eval-every`), ``<out>.pt`` holds the
-best-checked step's weights and the others are deleted; the run's resume state
+When rollout checks choose the checkpoint (`vital train --eval-every`, the default ``--keep best``;
+the frozen grid's cells before session 29), ``<out>.pt`` holds the best-checked step's weights and
+the others are deleted; the run's resume state
 (``<out>.pt.resume.pt``) still holds the last step's (its EMA average, where the run keeps one).
 This writes them beside the kept checkpoint, with the same configuration and statistics, so that
 `vital eval` can judge the checks' choice on trials of its own:
@@ -26,7 +27,8 @@ def final_weights(run: Path, out: Path) -> int:
     state = torch.load(resume_path(run), map_location="cpu", weights_only=True)
     if json.loads(state["config"]).get("steps") != state["step"]:
         raise ValueError(f"{resume_path(run)}: the run stopped at step {state['step']}; finish it first")
-    metrics = {**json.loads(kept["metrics"]), "last_step": state["step"], "weights_of_step": state["step"]}
+    # best_step: the step of the weights kept, as `vital train` records it
+    metrics = {**json.loads(kept["metrics"]), "last_step": state["step"], "best_step": state["step"]}
     save_atomically({**kept, "weights": state.get("ema", state["weights"]), "metrics": json.dumps(metrics)}, out)
     return state["step"]
 
