@@ -147,11 +147,26 @@ def stop(*procs, timeout=15) -> list[str]:
     return logs
 
 
+def assert_topic_types(path: Path) -> None:
+    """Each topic of a finished bag has its vital.io.topics type in metadata.yaml and in its MCAP
+    channel's schema, read by the independent mcap reader (a failure shows both sides)."""
+    from mcap.reader import make_reader
+
+    listed = {x["topic_metadata"]["name"]: x["topic_metadata"]["type"]
+              for x in bags.read_metadata(path)["topics_with_message_count"]}
+    with open(next(Path(path).glob("*.mcap")), "rb") as f:
+        summary = make_reader(f).get_summary()
+    schemas = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+    expected = {topic: t.TYPES[topic] for topic in listed}
+    assert listed == expected and schemas == expected, f"metadata.yaml {listed}, MCAP channels {schemas}"
+
+
 def assert_teleoperated_episode(path: Path, operator: str) -> None:
     """An episode a test's operator recorded by clutching, moving 3 x 5 mm along +x and closing the
     gripper, then pressing success: its facts, its goals and the arm that followed them."""
     facts = bags.read_metadata(path)["custom_data"]
     assert facts["success"] == "True" and facts["operator"] == operator, facts
+    assert_topic_types(path)
     goals = [msg.pose_position(m)[0] for _, _, m in bags.read_messages(path, [t.GOAL_POSE])]
     widths = [lm.width_from_goal(m) for _, _, m in bags.read_messages(path, [t.GOAL_WIDTH])]
     assert np.isclose(max(goals) - min(goals), 0.015) and widths[0] == 0.08 and widths[-1] == 0.0
