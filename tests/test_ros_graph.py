@@ -477,6 +477,32 @@ def test_a_recorder_started_last_records_the_scripted_episode_from_its_first_sta
     assert steps[0] <= 1 and steps == list(range(steps[0], steps[0] + len(steps))), steps[:10]
 
 
+def test_a_node_waiting_for_a_recorder_waits_until_the_recorders_status_names_it_a_source(tmp_path):
+    """Seen subscribed is not enough: the recorder's side of discovery can lag seconds behind, and what
+    its readers have not matched they never get (CI once lost the episode's first 18 steps so). The
+    recorder's latched status names the publishers it has discovered; a node waiting for it is done
+    once named there for each of its topics the recorder records, and a node it does not name is not."""
+    from vital_nodes.ros import SpunNode, SubscriberWait, raw_publisher
+
+    recorder = node("recorder_node", f"out:={tmp_path}", topics_param([t.GOAL_POSE, t.GOAL_WIDTH]))
+    source, bystander = SpunNode("goal_source"), SpunNode("bystander")
+    try:
+        publishers = [raw_publisher(source.node, topic) for topic in (t.GOAL_POSE, t.GOAL_WIDTH)]
+        wait = SubscriberWait(source.node, ["recorder_node"], publishers)
+        # the bystander sees the recorder subscribed to these topics as well, but publishes neither
+        unnamed = SubscriberWait(bystander.node, ["recorder_node"], publishers)
+        wait_for(lambda: not wait.update(), 60, "the recorder's status to name goal_source as a source")
+        wait_for(lambda: "recorder_node" in unnamed.sources and all(
+            "recorder_node" in {info.node_name for info in bystander.node.get_subscriptions_info_by_topic(topic)}
+            for topic in (t.GOAL_POSE, t.GOAL_WIDTH)), 60, "the bystander to see the recorder and its status")
+        assert unnamed.update() == {"recorder_node"}
+        assert unnamed.sources["recorder_node"][t.GOAL_POSE] == ["/goal_source"]
+    finally:
+        source.close()
+        bystander.close()
+    stop(recorder)
+
+
 def test_goals_replay_resets_the_sim_and_re_executes_the_episode(tmp_path):
     from vital.io.collect import collect
 

@@ -18,12 +18,17 @@ stream), behind reliable subscriptions 100 deep; what was lost (publisher sequen
 queue) and the gaps in each stream go into the bag's custom_data and /recorder/status. Chunks reach
 the disk every second of wall time as well as on size, and the file is fsynced at the episode's end.
 A stop returns at once; the bag is finished when its metadata.yaml appears.
+
+Every status (latched) names this recorder (``node``) and, for each topic it subscribes to, the
+publishers it has discovered (``sources``): what a node waiting for it (wait_for_nodes) needs to know
+before sending what must not be lost, since its own view of the graph cannot tell.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
+from rclpy.clock import Clock, ClockType
 from std_srvs.srv import Trigger
 
 from vital.io import bags, recording
@@ -31,9 +36,10 @@ from vital.io import lab_messages as lm
 from vital.io import messages as msg
 from vital.io import topics as t
 
-from .ros import LabNode, describe, now_ns, raw_publisher, raw_subscription, relative, run
+from .ros import LabNode, describe, now_ns, publisher_sources, raw_publisher, raw_subscription, relative, run
 
 RECORDER_DEPTH = 100  # per recorded topic: 10 s at the sim's rate, however long the executor is busy
+SOURCES_EVERY_S = 0.1  # how often the discovered publishers are looked at (a change is published)
 
 
 class RecorderNode(LabNode):
@@ -74,7 +80,11 @@ class RecorderNode(LabNode):
                               (t.RECORDER_DISCARD, self.discard)):
             self.create_service(Trigger, relative(name),
                                 lambda request, response, handler=handler: self._serve(handler, response))
-        self.create_timer(1.0, self._every_second)
+        self.sources: dict[str, list[str]] = {}
+        self.last_status: dict = {}
+        wall = Clock(clock_type=ClockType.STEADY_TIME)  # not /clock: use_sim_time's timers wait for the sim
+        self.create_timer(1.0, self._every_second, clock=wall)
+        self.create_timer(SOURCES_EVERY_S, self._look_at_sources, clock=wall)
         self._publish_status("idle")
 
     def _serve(self, handler, response):
@@ -181,8 +191,16 @@ class RecorderNode(LabNode):
         if not ok:
             self.get_logger().warning(f"{event}: {text}")
 
+    def _look_at_sources(self) -> None:
+        sources = publisher_sources(self, self.subscriptions)
+        if sources != self.sources:
+            self.sources = sources
+            self.status.publish(msg.json_string({**self.last_status, "sources": sources}))
+
     def _publish_status(self, state: str, **extra) -> None:
-        self.status.publish(msg.json_string({"state": state, "finished": self.finished, **extra}))
+        self.last_status = {"state": state, "finished": self.finished, **extra,
+                            "node": self.get_fully_qualified_name()}
+        self.status.publish(msg.json_string({**self.last_status, "sources": self.sources}))
 
     def destroy_node(self) -> None:
         if self.episode is not None:  # shut down mid-episode: keep what was recorded

@@ -6,6 +6,7 @@ import ctypes
 import faulthandler
 import functools
 import importlib
+import json
 import signal
 import threading
 import time
@@ -21,7 +22,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from vital.io import topics
-from vital.io.messages import BadMessage
+from vital.io.messages import BadMessage, deserialize
 from vital_nodes import STOP, request_stop
 
 _RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
@@ -63,11 +64,69 @@ def relative(name: str) -> str:
     return name if name in topics.ABSOLUTE_NAMES else name.lstrip("/")
 
 
-def subscriber_names(node: Node, publishers) -> set[str]:
-    """Names of the nodes subscribed to any of ``publishers``' topics, as this node's participant has
-    discovered them (a wait_for_nodes check: what another participant sees may lag)."""
-    return {info.node_name for publisher in publishers
-            for info in node.get_subscriptions_info_by_topic(publisher.topic_name)}
+def fully_qualified(info) -> str:
+    """"/ns/name" of the node behind a rclpy TopicEndpointInfo."""
+    return f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+
+
+def publisher_sources(node: Node, subscriptions) -> dict[str, list[str]]:
+    """{topic: fully qualified names of its publishers} for each of ``subscriptions``' topics, as this
+    node's participant has discovered them: what a publisher listed here sends from now on arrives."""
+    return {sub.topic_name: sorted(fully_qualified(info) for info in node.get_publishers_info_by_topic(sub.topic_name))
+            for sub in subscriptions}
+
+
+class SubscriberWait:
+    """wait_for_nodes: until each named node subscribes to one of ``publishers``' topics.
+
+    Discovery is not symmetric: this participant may see a subscription before the subscriber's has
+    discovered our publisher, and what is sent in between never arrives (volatile durability;
+    a late-started recorder missed 18 steps so in CI). A recorder says what its side has discovered
+    (``sources`` in its latched /recorder/status), so a waited-for node that publishes a recorder
+    status must also be seen subscribed to, and must name this node as a publisher of, every topic
+    of ours it records. Another node is done once seen subscribed (what it receives it cannot say).
+    """
+
+    def __init__(self, node: Node, names, publishers) -> None:
+        self.node = node
+        self.pending = {name for name in names if name}
+        self.publishers = list(publishers)
+        self.sources: dict[str, dict[str, list[str]]] = {}  # recorder node name -> its status' sources
+        if self.pending:
+            raw_subscription(node, topics.RECORDER_STATUS, self._on_status)
+
+    def _on_status(self, data: bytes) -> None:
+        text = deserialize(data, topics.TYPES[topics.RECORDER_STATUS]).data
+        try:
+            status = json.loads(text)
+            node, sources = status["node"], status["sources"]
+        except (ValueError, KeyError, TypeError, RecursionError):
+            node = sources = None
+        lists_of_names = isinstance(sources, dict) and all(
+            isinstance(names, list) and all(isinstance(n, str) for n in names) for names in sources.values())
+        if not (isinstance(node, str) and lists_of_names):
+            raise BadMessage("not a recorder status (JSON with a node and its sources)", repr(text[:60]))
+        self.sources[node.rsplit("/", 1)[-1]] = sources
+
+    def update(self) -> set[str]:
+        """The names still waited for, after this look at the graph (a name once done stays done)."""
+        if not self.pending:
+            return self.pending
+        me = self.node.get_fully_qualified_name()
+        ours = {publisher.topic_name: {info.node_name for info in
+                                       self.node.get_subscriptions_info_by_topic(publisher.topic_name)}
+                for publisher in self.publishers}
+        recorders = {info.node_name for info in self.node.get_publishers_info_by_topic(
+            relative(topics.RECORDER_STATUS))}
+        for name in list(self.pending):
+            if not any(name in subscribers for subscribers in ours.values()):
+                continue
+            if name in recorders or name in self.sources:
+                recorded = {topic: nodes for topic, nodes in self.sources.get(name, {}).items() if topic in ours}
+                if not recorded or not all(name in ours[topic] and me in nodes for topic, nodes in recorded.items()):
+                    continue
+            self.pending.discard(name)
+        return self.pending
 
 
 def raw_publisher(node: Node, topic: str, depth: int | None = None):

@@ -17,10 +17,11 @@ steps in lockstep with its commander, as fast as the commander answers, and publ
 in order, so a replayed goal stream re-executes step for step) or for ``goal_timeout`` seconds, then
 the sim steps, holding the last goal if none came; after an episode's last state that goal starts
 the next episode (auto_reset). ``wait_for_nodes`` (bringup: the rest of its graph) holds the first
-state until each named node has subscribed to one of the sim's topics, so that no camera, GelSight
-or recorder that starts late misses the start of the first episode. /sim/reset (std_srvs/Trigger)
-restarts the episode named by the task, seed and pad parameters, which can be set at run time (ros2
-param set, or a SetParameters call).
+state until each named node has subscribed to one of the sim's topics (a recorder: until its status
+also names the sim as a publisher it has discovered of each topic it records; ros.SubscriberWait), so
+that no camera, GelSight or recorder that starts late misses the start of the first episode.
+/sim/reset (std_srvs/Trigger) restarts the episode named by the task, seed and pad parameters, which
+can be set at run time (ros2 param set, or a SetParameters call).
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ from vital.io import lab_messages as lm
 from vital.io import messages as msg
 from vital.io import topics as t
 
-from .ros import LabNode, describe, now_ns, raw_publisher, raw_subscription, relative, run, subscriber_names
+from .ros import LabNode, SubscriberWait, describe, now_ns, raw_publisher, raw_subscription, relative, run
 
 STEP_NS = 1_000_000_000 // LabConfig.control_hz  # a step per goal: 100 ms at 10 Hz
 TICK_S = 0.02  # how often real time checks its schedule: a step is due at most this late
@@ -103,7 +104,8 @@ class SimNode(LabNode):
         raw_subscription(self, t.GOAL_WIDTH, self._on_goal_width)
         self.create_service(Trigger, relative(t.RESET_SERVICE), self._on_reset)
         self.sim_ns = 0
-        self.waiting_for = {name for name in p("wait_for_nodes") if name}
+        self.wait = SubscriberWait(self, p("wait_for_nodes"), self.out.values())
+        self.waiting_for = self.wait.pending  # emptied by self.wait.update()
         self._reset()
         # real time steps on its schedule (checked here); lockstep steps when a goal completes (in the
         # width callback) and checks the timeout here
@@ -174,7 +176,7 @@ class SimNode(LabNode):
             self._publish()
 
     def _publish_once_subscribed(self) -> None:
-        self.waiting_for -= subscriber_names(self, self.out.values())
+        self.waiting_for = self.wait.update()
         if self.waiting_for:
             self.get_logger().info(f"waiting for {', '.join(sorted(self.waiting_for))} to subscribe",
                                    throttle_duration_sec=5.0)

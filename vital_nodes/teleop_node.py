@@ -9,8 +9,9 @@ recorder. Keyboard and VR sample at ``rate_hz`` once the first EE pose has arriv
 The scripted operator presses "start" on the sim's first state, and an event sent before the
 recorder's subscription has matched is lost (events are volatile: a restarted recorder must not
 replay an old "start"). With ``wait_for_nodes`` (bringup: the recorder) it subscribes to the ground
-truth only once those nodes subscribe to its events, so a sim waiting for teleop_node holds its first
-state until then.
+truth only once those nodes subscribe to its events and, for a recorder, once the recorder's status
+says it has discovered teleop's publishers (vital_nodes.ros.SubscriberWait), so a sim waiting for
+teleop_node holds its first state until then.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from vital.io import messages as msg
 from vital_nodes import teleop
 from vital.io import topics as t
 
-from .ros import LabNode, describe, now_ns, raw_publisher, raw_subscription, run, subscriber_names
+from .ros import LabNode, SubscriberWait, describe, now_ns, raw_publisher, raw_subscription, run
 
 OPERATORS = ("scripted", "keyboard", "vr")
 
@@ -62,8 +63,8 @@ class TeleopNode(LabNode):
         self.terminal = None
         if self.operator == "scripted":
             self.source = teleop.ScriptedSource()
-            self.waiting_for = {name for name in self.get_parameter("wait_for_nodes").value if name}
-            if self.waiting_for:
+            self.wait = SubscriberWait(self, self.get_parameter("wait_for_nodes").value, self.out.values())
+            if self.wait.pending:
                 self.wait_timer = self.create_timer(0.1, self._follow_once_subscribed)
             else:
                 raw_subscription(self, t.GROUND_TRUTH, self._on_truth)
@@ -89,9 +90,9 @@ class TeleopNode(LabNode):
 
     def _follow_once_subscribed(self) -> None:
         events = self.out[t.TELEOP_EVENTS]
-        self.waiting_for -= subscriber_names(self, [events])
-        if self.waiting_for:
-            self.get_logger().info(f"waiting for {', '.join(sorted(self.waiting_for))} to subscribe to "
+        waiting_for = self.wait.update()
+        if waiting_for:
+            self.get_logger().info(f"waiting for {', '.join(sorted(waiting_for))} to subscribe to "
                                    f"{events.topic_name}", throttle_duration_sec=5.0)
             return
         self.destroy_timer(self.wait_timer)
