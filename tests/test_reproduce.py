@@ -146,7 +146,8 @@ def test_the_frozen_recipe_gives_every_cell_of_every_task_a_valid_config():
                 assert (config.keypoints, config.keypoint_layer, config.ensemble_k) == \
                     ((32, 1, 0.01) if stacking else (0, 2, train_config("act", "cpu", cell.modality).ensemble_k))
             else:
-                assert (config.steps, config.ema_decay, config.relative_actions) == (10000, 0.999, stacking)
+                assert (config.steps, config.ema_decay, config.relative_actions) == \
+                    (20000 if task == "cube_stack" else 10000, 0.999, stacking)
                 assert (config.keypoints, config.keypoint_layer, config.batch_size) == \
                     ((32, 1, 32) if stacking else (0, 2, train_config("diffusion", "cpu", cell.modality).batch_size))
         assert plain.train_overrides(task) == [] and plain.files(task, "cpu") == f"{task}_cpu"
@@ -298,14 +299,22 @@ def test_claims_are_judged_by_the_stated_rule_on_hand_made_cells():
     touch = verdict("touch raises success, random encoders (DP)")
     assert touch["verdict"] == "not run" and "diffusion_visuotactile_random" in touch["measured"]
     # a task's claims judged together: Holm's step-down correction, by hand (the i-th smallest of k
-    # p-values times k - i, never below the one before, at most 1), and verdicts by the corrected p
+    # p-values times k - i, never below the one before, at most 1), and verdicts by the corrected p;
+    # the comparisons not run yet stay in the family (k) as p = 1
     judged = {claim.text: outcome for claim, outcome in judge("usb_plug", results)}
     raw = sorted(o["p"] for o in judged.values() if o["p"] is not None)
+    not_run = [text for text, o in judged.items() if o["verdict"] == "not run" and by_claim[text].kind != "no success"]
     expected, running = [], 0.0
     for i, p in enumerate(raw):
-        running = max(running, min(1.0, (len(raw) - i) * p))
+        running = max(running, min(1.0, (len(raw) + len(not_run) - i) * p))
         expected.append(running)
-    assert len(raw) == 7 and sorted(o["p_holm"] for o in judged.values() if "p_holm" in o) == pytest.approx(expected)
+    assert len(raw) == 7 and len(not_run) == 4
+    assert sorted(o["p_holm"] for o in judged.values() if "p_holm" in o) == pytest.approx(expected)
+    complete = {claim.text: o for claim, o in judge("usb_plug", {**results, **{name: cell_summary(5, [0.2]) for name in (
+        "act_tactile_random", "act_tactile_vital", "diffusion_visuotactile_random", "diffusion_visuotactile_vital")}})}
+    assert not any(o["verdict"] == "not run" for o in complete.values())
+    assert complete["pretraining raises vision-only success (ACT)"]["p_holm"] <= judged[
+        "pretraining raises vision-only success (ACT)"]["p_holm"]  # the part-way grid never corrects less
     corrected = judged["pretraining raises visuo-tactile success (ACT)"]  # significant alone, not among seven
     assert corrected["p"] < 0.05 <= corrected["p_holm"] and corrected["verdict"] == "opposite direction"
     assert judged["pretraining raises vision-only success (ACT)"]["verdict"] == "reproduced"

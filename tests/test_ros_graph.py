@@ -617,7 +617,14 @@ def test_full_disk_ends_the_recorders_episode_and_keeps_finished_ones(tiny_disk)
         assert probe.wait(60) == 0
         return bool(json.loads(out.read_text())[t.TACTILE_STRAIN])
 
+    def recorder_has_matched_gelsight() -> bool:  # its side of discovery can lag a monitor's by seconds
+        probe, out = monitor(tiny_disk.parent, [t.RECORDER_STATUS], duration=1)
+        assert probe.wait(60) == 0
+        statuses = [json.loads(m["text"]) for m in json.loads(out.read_text())[t.RECORDER_STATUS]]
+        return any("/gelsight_node" in status["sources"].get(t.TACTILE_STRAIN, []) for status in statuses)
+
     wait_for(maps_flowing, 120, "the GelSight maps to flow")
+    wait_for(recorder_has_matched_gelsight, 120, "the recorder's status to name gelsight_node a source of the maps")
     press_until(teleop, "1", lambda: list(first.glob("*.mcap")), 60, "the first episode to start")
     time.sleep(1.0)  # ~1 MB of tactile maps
     press_until(teleop, "2", lambda: bags.is_finished(first), 20, "the first episode to finish")

@@ -148,11 +148,14 @@ def check(claim: Claim, results: dict[str, dict]) -> dict:
 def judge(task: str, results: dict[str, dict]) -> list[tuple[Claim, dict]]:
     """Every claim of the task checked on ``results``, the p-values of those that have one corrected
     together by Holm's method: each such outcome gets "p_holm" and its verdict by it ("p" stays the
-    uncorrected value)."""
+    uncorrected value). A comparison whose cells are not run yet stays in the family with p = 1, so
+    that a grid part-way through a rerun never corrects less than the whole grid will."""
     outcomes = [(claim, check(claim, results)) for claim in CLAIMS[task]]
     tested = [outcome for _, outcome in outcomes if outcome["p"] is not None]
+    pending = sum(1 for claim, outcome in outcomes if outcome["verdict"] == "not run" and claim.kind != "no success")
     if tested:
-        corrected = multipletests([outcome["p"] for outcome in tested], alpha=ALPHA, method="holm")[1]
+        family = [outcome["p"] for outcome in tested] + [1.0] * pending
+        corrected = multipletests(family, alpha=ALPHA, method="holm")[1][:len(tested)]
         for outcome, p_holm in zip(tested, corrected):
             outcome["p_holm"] = float(p_holm)
             outcome["verdict"] = _comparison(outcome["difference"], float(p_holm))

@@ -9,8 +9,10 @@ and each policy's cells get beyond the profile's settings, per task.
   both policies pool layer4 globally; on the stacking tasks both read 32 learned keypoints per
   camera from layer1. Diffusion Policy keeps an EMA of its weights and, on the stacking tasks,
   denoises goals relative to the EE in batches of 32 (session 27: pooled layer4 at batch 8 stacked
-  0/20 on rect_stack). Random and VITaL encoders are frozen alike, so each pair of cells gets the
-  same compute; the paper fine-tunes both, so here pretraining's gain is what the features carry.
+  0/20 on rect_stack); it trains 10000 steps, on cube_stack 20000 (session 34: the grid's cube DP
+  cells run at 10000 are trained again). Random and VITaL encoders are frozen alike, so each pair
+  of cells gets the same compute; the paper fine-tunes both, so here pretraining's gain is what the
+  features carry.
   Each cell keeps its last step's weights (``keep="last"``; its two rollout checks draw the curve):
   until session 29 it kept the better of the two 10-trial checks, which chose the last step in 21
   of the 22 cells run by then and, in the 22nd (rect_stack DP vision, VITaL), step 5000 on 9/10
@@ -34,6 +36,11 @@ from dataclasses import dataclass, field
 from .protocol import KEEP_RULES
 
 STACKING_TASKS = ("cube_stack", "rect_stack")
+# both policies read 32 learned keypoints per camera from layer1 on the stacking tasks; DP denoises
+# goals relative to the EE in batches of 32
+STACKING_TRAIN = ("act:keypoints=32", "act:keypoint_layer=1", "act:ensemble_k=0.01",
+                  "diffusion:relative_actions=true", "diffusion:keypoints=32", "diffusion:keypoint_layer=1",
+                  "diffusion:batch_size=32")
 
 
 @dataclass(frozen=True)
@@ -82,9 +89,10 @@ GRID_RECIPES = {
         train=("cache_features=true", "val_every=1000",
                "act:steps=8000", "act:lr=3e-4", "act:lr_schedule=cosine", "act:warmup_steps=500",
                "diffusion:steps=10000", "diffusion:ema_decay=0.999"),
-        train_by_task={task: ("act:keypoints=32", "act:keypoint_layer=1", "act:ensemble_k=0.01",
-                              "diffusion:relative_actions=true", "diffusion:keypoints=32",
-                              "diffusion:keypoint_layer=1", "diffusion:batch_size=32") for task in STACKING_TASKS},
+        train_by_task={"rect_stack": STACKING_TRAIN,
+                       # DP's transport (the cube carried over the base) needs twice the steps: 21/40
+                       # at 10000, 37/40 and 35/40 at 20000 with two training seeds (sessions 33-34)
+                       "cube_stack": (*STACKING_TRAIN, "diffusion:steps=20000")},
         checks=2, keep="last"),
 }
 DEFAULT_GRID_RECIPE = "profile"
