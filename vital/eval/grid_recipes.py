@@ -91,7 +91,8 @@ GRID_RECIPES = {
                "diffusion:steps=10000", "diffusion:ema_decay=0.999"),
         train_by_task={"rect_stack": STACKING_TRAIN,
                        # DP's transport (the cube carried over the base) needs twice the steps: 21/40
-                       # at 10000, 37/40 and 35/40 at 20000 with two training seeds (sessions 33-34)
+                       # at 10000, 37/40 and 35/40 at 20000 with two training seeds (sessions 33-34).
+                       # Appended (the last value wins), so the other cells' recorded overrides stay the recipe's
                        "cube_stack": (*STACKING_TRAIN, "diffusion:steps=20000")},
         checks=2, keep="last"),
 }
